@@ -1,0 +1,3 @@
+from posedetector.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,50 @@
+"""The ``posedetector`` command line. Each subcommand lives in ``posedetector.commands``."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import warnings
+
+from posedetector import __version__
+from posedetector.errors import PoseDetectorError
+
+# Module names under posedetector.commands; each has register(subparsers) setting func=run(args) -> int.
+COMMANDS = ("detect", "generate", "cameras", "bench")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="posedetector",
+        description="6-DoF pose of ArUco / AprilTag markers from a camera (or the built-in synthetic camera).",
+    )
+    parser.add_argument("--version", action="version", version=f"posedetector {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        importlib.import_module(f"posedetector.commands.{name}").register(sub)
+    return parser
+
+
+def _warning_line(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
+    print(f"posedetector: warning: {message}", file=sys.stderr)
+
+
+def main(argv: list[str] | None = None) -> int:
+    warnings.showwarning = _warning_line
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 0
+    try:
+        return int(args.func(args) or 0)
+    except PoseDetectorError as e:
+        print(f"posedetector: error: {e}", file=sys.stderr)
+        return e.exit_code
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:
+        # Reader went away (e.g. `| head`); not an error for a streaming command.
+        sys.stderr.close()
+        return 0
