@@ -20,7 +20,9 @@ VALID_DIST_LENGTHS = (4, 5, 8, 12, 14)
 
 def _check_intrinsics(camera_matrix: np.ndarray, dist_coeffs: np.ndarray, where: str) -> None:
     if camera_matrix.shape != (3, 3) or not np.all(np.isfinite(camera_matrix)):
-        raise CalibrationFileError(f"{where}: camera matrix must be a finite 3x3 matrix, got shape {camera_matrix.shape}")
+        raise CalibrationFileError(
+            f"{where}: camera matrix must be a finite 3x3 matrix, got shape {camera_matrix.shape}"
+        )
     fx, fy = camera_matrix[0, 0], camera_matrix[1, 1]
     if fx <= 0 or fy <= 0:
         raise CalibrationFileError(f"{where}: focal lengths must be positive, got fx={fx:g}, fy={fy:g}")
@@ -105,8 +107,13 @@ class CameraModel:
     def project(self, points_mm: np.ndarray, rvec: np.ndarray, tvec_mm: np.ndarray) -> np.ndarray:
         """Project object points (N, 3) through the pose (object2cam) and distortion; returns (N, 2) px."""
         pts = np.asarray(points_mm, dtype=np.float64).reshape(-1, 1, 3)
-        img, _ = cv2.projectPoints(pts, np.asarray(rvec, np.float64), np.asarray(tvec_mm, np.float64),
-                                   self.camera_matrix, self.dist_coeffs)
+        img, _ = cv2.projectPoints(
+            pts,
+            np.asarray(rvec, np.float64),
+            np.asarray(tvec_mm, np.float64),
+            self.camera_matrix,
+            self.dist_coeffs,
+        )
         return img.reshape(-1, 2)
 
     def undistort_to_normalized(self, pixels: np.ndarray, iterations: int = 50) -> np.ndarray:
@@ -124,7 +131,10 @@ class CameraModel:
             out[:, 0] = (pts[:, 0, 0] - k[0, 2] - k[0, 1] * y) / k[0, 0]
             return out
         crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, iterations, 1e-12)
-        und = cv2.undistortPointsIter(pts, self.camera_matrix, self.dist_coeffs, None, None, crit)
+        if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4.x spelling
+            und = cv2.undistortPointsIter(pts, self.camera_matrix, self.dist_coeffs, None, None, crit)
+        else:
+            und = cv2.undistortPoints(pts, self.camera_matrix, self.dist_coeffs, criteria=crit)
         return und.reshape(-1, 2)
 
     def for_image_size(self, width: int, height: int) -> CameraModel:
@@ -140,7 +150,8 @@ class CameraModel:
         sx, sy = width / w0, height / h0
         if abs(sx - sy) > 0.005 * sx:
             raise CalibrationFileError(
-                f"{where}: calibrated at {w0}x{h0} but frames are {width}x{height} (a different aspect ratio); "
+                f"{where}: calibrated at {w0}x{h0} but frames are {width}x{height} "
+                "(a different aspect ratio); "
                 "calibrate this camera at this resolution"
             )
         warnings.warn(
@@ -154,4 +165,6 @@ class CameraModel:
         k[1, 1] *= sy
         k[0, 2] = (k[0, 2] + 0.5) * sx - 0.5
         k[1, 2] = (k[1, 2] + 0.5) * sy - 0.5
-        return CameraModel(k, self.dist_coeffs.copy(), (width, height), self.name, self.source_file, dict(self.extra))
+        return CameraModel(
+            k, self.dist_coeffs.copy(), (width, height), self.name, self.source_file, dict(self.extra)
+        )

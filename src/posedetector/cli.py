@@ -17,7 +17,8 @@ COMMANDS = ("detect", "generate", "cameras", "bench")
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="posedetector",
-        description="6-DoF pose of ArUco / AprilTag markers from a camera (or the built-in synthetic camera).",
+        description="6-DoF pose of ArUco / AprilTag markers from a camera "
+        "(or the built-in synthetic camera).",
     )
     parser.add_argument("--version", action="version", version=f"posedetector {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")

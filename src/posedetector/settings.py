@@ -29,7 +29,9 @@ class CameraSettings:
 
     def __post_init__(self) -> None:
         if not str(self.source).strip():
-            raise InputError("empty --source: give 'synthetic', a camera index, /dev/videoN, a video or a folder")
+            raise InputError(
+                "empty --source: give 'synthetic', a camera index, /dev/videoN, a video or a folder"
+            )
         for name in ("width", "height"):
             v = getattr(self, name)
             if v is not None and not 16 <= v <= 16384:

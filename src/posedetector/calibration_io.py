@@ -1,0 +1,386 @@
+"""Camera calibration files: the one place that knows their formats.
+
+Read side (``load_calibration``):
+
+- **ROS camera_info YAML**, as ROS ``camera_calibration`` / ``camera_calibration_parsers`` write it:
+  ``image_width``, ``image_height``, ``camera_name``, ``camera_matrix`` / ``distortion_coefficients`` /
+  ``rectification_matrix`` / ``projection_matrix`` as ``{rows, cols, data}`` maps, and ``distortion_model``
+  (``plumb_bob`` with 5 coefficients, ``rational_polynomial`` with 8; ``equidistant`` (fisheye) is rejected).
+- **OpenCV FileStorage** YAML, XML or JSON: ``camera_matrix`` and ``distortion_coefficients`` (aliases
+  ``cameraMatrix``, ``distCoeffs``, ``dist_coeffs``) as ``!!opencv-matrix`` nodes or plain lists; the image
+  size from ``image_width``/``image_height`` or ``image_size``/``imageSize`` ([w, h]) when present.
+- **The original system's npy pair** ``calibration_matrix.npy`` + ``distortion_coefficients.npy``, given as
+  their folder or either file.
+
+Text formats are told apart by content, not extension (OpenCV's parser does the same), so a ``.txt`` or
+``.conf`` file works too; ROS and OpenCV YAML share one parser and differ only in their keys.
+
+Image size rule: a :class:`CameraModel` always has the size it was calibrated at. When the file records a
+size, that size is used and the ``image_size`` argument is ignored. When it does not (the npy pair; OpenCV
+files without ``image_width``/``image_height``, such as OpenCV's ``tutorial_camera_params.yml``), the caller
+must pass ``image_size`` (the frame size, e.g. from the first frame), otherwise :class:`CalibrationFileError`.
+To use a model on frames of another size, call :meth:`CameraModel.for_image_size`.
+
+Keys of the file that are not consumed (``distortion_model``, ``rectification_matrix``, ``calibration_time``,
+``avg_reprojection_error``...) are kept in ``CameraModel.extra`` (matrices as ndarrays), plus
+``extra["source_format"]``: one of :data:`FORMATS`. The writers will sit beside the readers, below.
+
+Every problem raises :class:`CalibrationFileError` with one line naming the file and the problem.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from posedetector.camera_model import CameraModel
+from posedetector.errors import CalibrationFileError
+
+# Format names, stored in CameraModel.extra["source_format"] (and the writers' choices, later).
+ROS_YAML = "ros-yaml"
+OPENCV_YAML = "opencv-yaml"
+OPENCV_XML = "opencv-xml"
+OPENCV_JSON = "opencv-json"
+NPY_PAIR = "npy-pair"
+FORMATS = (ROS_YAML, OPENCV_YAML, OPENCV_XML, OPENCV_JSON, NPY_PAIR)
+
+# Key names shared by the readers and the writers.
+CAMERA_MATRIX_KEYS = ("camera_matrix", "cameraMatrix")
+DIST_KEYS = ("distortion_coefficients", "distCoeffs", "dist_coeffs")
+IMAGE_SIZE_KEYS = ("image_size", "imageSize")
+WIDTH_KEY, HEIGHT_KEY = "image_width", "image_height"
+NAME_KEY, DIST_MODEL_KEY = "camera_name", "distortion_model"
+NPY_MATRIX_FILE = "calibration_matrix.npy"
+NPY_DIST_FILE = "distortion_coefficients.npy"
+
+# ROS distortion_model -> the number of coefficients it has.
+ROS_DIST_MODELS = {"plumb_bob": 5, "rational_polynomial": 8}
+ROS_FISHEYE_MODELS = ("equidistant",)
+
+MAX_FILE_BYTES = 16 * 1024 * 1024
+_NUMERIC = (cv2.FileNode_INT, cv2.FileNode_REAL)
+_NODE_KINDS = {
+    cv2.FileNode_NONE: "nothing",
+    cv2.FileNode_INT: "an integer",
+    cv2.FileNode_REAL: "a number",
+    cv2.FileNode_STRING: "a string",
+    cv2.FileNode_SEQ: "a list",
+    cv2.FileNode_MAP: "a mapping",
+}
+
+Size = tuple[int, int]
+
+
+class _Fail(Exception):
+    """A problem in the file; load_calibration prefixes the path and raises CalibrationFileError."""
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+# --------------------------------------------------------------------------------------------- readers
+
+
+def load_calibration(path: str | os.PathLike[str], image_size: Size | None = None) -> CameraModel:
+    """Load a calibration file (ROS YAML, OpenCV YAML/XML/JSON, or the npy pair's folder or one of its files).
+
+    ``image_size`` (width, height) is used only when the file records no size; see the module docstring.
+    Raises :class:`CalibrationFileError` (one line naming the file) for anything wrong.
+    """
+    p = Path(path).expanduser()
+    where = str(p)
+    try:
+        return _load(p, where, image_size)
+    except CalibrationFileError as e:
+        msg = _one_line(str(e))
+        raise CalibrationFileError(msg if p.name in msg else f"{where}: {msg}") from e
+    except _Fail as e:
+        raise CalibrationFileError(f"{where}: {_one_line(str(e))}") from e
+    except (cv2.error, ValueError, TypeError, OSError, EOFError) as e:
+        raise CalibrationFileError(f"{where}: cannot read calibration: {_one_line(str(e))}") from e
+
+
+def _load(p: Path, where: str, image_size: Size | None) -> CameraModel:
+    if p.is_dir():
+        return _read_npy_pair(p, where, image_size)
+    if not p.exists():
+        raise _Fail("no such file or folder")
+    if p.suffix.lower() == ".npy":
+        if p.name not in (NPY_MATRIX_FILE, NPY_DIST_FILE):
+            raise _Fail(f"unknown .npy file: expected {NPY_MATRIX_FILE} or {NPY_DIST_FILE} (or their folder)")
+        return _read_npy_pair(p.parent, where, image_size)
+    return _read_filestorage(p, where, image_size)
+
+
+def _read_npy_pair(folder: Path, where: str, image_size: Size | None) -> CameraModel:
+    """The original system's calibration_matrix.npy + distortion_coefficients.npy (no image size stored)."""
+    mpath, dpath = folder / NPY_MATRIX_FILE, folder / NPY_DIST_FILE
+    missing = [f.name for f in (mpath, dpath) if not f.is_file()]
+    if missing:
+        raise _Fail(
+            f"no calibration here: missing {' and '.join(missing)} (expected the pair "
+            f"{NPY_MATRIX_FILE} + {NPY_DIST_FILE}, or a ROS/OpenCV calibration file)"
+        )
+    k = _load_npy(mpath)
+    d = _load_npy(dpath)
+    if k.size != 9:
+        raise _Fail(f"{NPY_MATRIX_FILE} must hold a 3x3 matrix, got shape {k.shape}")
+    if d.ndim > 1 and min(d.shape) != 1:
+        raise _Fail(f"{NPY_DIST_FILE} must hold a vector, got shape {d.shape}")
+    if image_size is None:
+        raise _Fail(
+            f"{NPY_MATRIX_FILE} + {NPY_DIST_FILE} do not record the image size they were "
+            "calibrated at; the frame size must be given (image_size=(width, height))"
+        )
+    return _model(k, d, image_size, folder.name or "camera", where, {"source_format": NPY_PAIR})
+
+
+def _load_npy(path: Path) -> np.ndarray:
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as e:
+        raise _Fail(f"{path.name} is not a valid .npy array ({_one_line(str(e))})") from e
+    if not isinstance(arr, np.ndarray) or not np.issubdtype(arr.dtype, np.number):
+        raise _Fail(f"{path.name} does not hold a numeric array")
+    return arr.astype(np.float64)
+
+
+def _read_filestorage(p: Path, where: str, image_size: Size | None) -> CameraModel:
+    """ROS camera_info YAML or OpenCV FileStorage YAML/XML/JSON, parsed by cv2.FileStorage."""
+    if p.stat().st_size > MAX_FILE_BYTES:
+        raise _Fail(f"too large for a calibration file ({p.stat().st_size} bytes)")
+    raw = p.read_bytes()
+    if raw.startswith(b"\x93NUMPY"):
+        raise _Fail(f"is NumPy data: name the pair {NPY_MATRIX_FILE} + {NPY_DIST_FILE} or pass their folder")
+    try:
+        text = raw.decode("utf-8").lstrip("\ufeff")
+    except UnicodeDecodeError:
+        text = None
+    if text is None or "\x00" in text:
+        raise _Fail("not a calibration file (binary data, expected ROS/OpenCV YAML, XML or JSON text)")
+    if not text.strip():
+        raise _Fail("file is empty")
+    head = text.lstrip()[:1]
+    syntax = OPENCV_XML if head == "<" else OPENCV_JSON if head == "{" else OPENCV_YAML
+    try:
+        fs = cv2.FileStorage(text, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)
+    except Exception as e:  # cv2 raises cv2.error, or SystemError wrapping it
+        raise _Fail(f"cannot parse as {syntax.split('-')[1].upper()}: {_cv_reason(e)}") from e
+    try:
+        if not fs.isOpened():
+            raise _Fail(f"cannot parse as {syntax.split('-')[1].upper()}")
+        return _model_from_root(fs.root(), p, where, syntax, image_size)
+    finally:
+        fs.release()
+
+
+def _cv_reason(e: BaseException) -> str:
+    """The useful tail of an OpenCV parse error ('Missing , between the elements')."""
+    err = e.__cause__ if isinstance(e.__cause__, cv2.error) else e
+    text = _one_line(str(err))
+    m = re.search(r"Parsing error\) \w+ in function '(?:[^']*?\(\d+\): )?(.*)'", text)
+    return m.group(1) if m else re.sub(r"^OpenCV\([^)]*\) \S+ error: ", "", text)
+
+
+def _model_from_root(
+    root: cv2.FileNode, p: Path, where: str, syntax: str, image_size: Size | None
+) -> CameraModel:
+    if not root.isMap():
+        raise _Fail(f"expected a mapping of calibration keys at the top level, got {_kind(root)}")
+    keys = list(root.keys())
+    kkey = _first_key(keys, CAMERA_MATRIX_KEYS)
+    dkey = _first_key(keys, DIST_KEYS)
+    if kkey is None or dkey is None:
+        wanted = (("camera matrix", kkey, CAMERA_MATRIX_KEYS), ("distortion coefficients", dkey, DIST_KEYS))
+        absent = [(n, names[0]) for n, k, names in wanted if k is None]
+        raise _Fail(
+            f"not a camera calibration: no {' and '.join(n for n, _ in absent)} (expected "
+            f"{' and '.join(repr(k) for _, k in absent)}; found keys: {', '.join(keys) or 'none'})"
+        )
+    k = _read_matrix(root.getNode(kkey), kkey)
+    if k.shape not in ((3, 3), (9,)):
+        raise _Fail(f"'{kkey}' must be a 3x3 matrix, got {'x'.join(map(str, k.shape))}")
+    d = _read_matrix(root.getNode(dkey), dkey)
+    if d.ndim > 1 and min(d.shape) != 1:
+        raise _Fail(f"'{dkey}' must be a vector, got {'x'.join(map(str, d.shape))}")
+    for key, arr in ((kkey, k), (dkey, d)):
+        if not np.all(np.isfinite(arr)):
+            raise _Fail(f"'{key}' contains a non-finite number")
+    used = {kkey, dkey, WIDTH_KEY, HEIGHT_KEY, NAME_KEY, *IMAGE_SIZE_KEYS}
+    stored = _stored_size(root, keys)
+    fmt = syntax
+    if DIST_MODEL_KEY in keys:
+        fmt = ROS_YAML if syntax == OPENCV_YAML else syntax
+        _check_ros_model(root.getNode(DIST_MODEL_KEY), d.size)
+    name_node = root.getNode(NAME_KEY)
+    name = name_node.string().strip() if name_node.isString() else ""
+    extra: dict[str, Any] = {key: _to_python(root.getNode(key)) for key in keys if key not in used}
+    extra["source_format"] = fmt
+    size = stored if stored is not None else image_size
+    if size is None:
+        raise _Fail(
+            f"the file does not record the image size ({WIDTH_KEY}/{HEIGHT_KEY}); "
+            "the frame size must be given (image_size=(width, height))"
+        )
+    return _model(k, d, size, name or p.stem, where, extra)
+
+
+def _check_ros_model(node: cv2.FileNode, n_coeffs: int) -> None:
+    model = node.string().strip().lower() if node.isString() else ""
+    if model in ROS_FISHEYE_MODELS:
+        raise _Fail(
+            f"distortion_model '{model}' is a fisheye model, which is not supported yet "
+            "(calibrate with plumb_bob or rational_polynomial)"
+        )
+    if model not in ROS_DIST_MODELS:
+        raise _Fail(
+            f"unsupported distortion_model '{node.string() if node.isString() else _kind(node)}' "
+            f"(supported: {', '.join(ROS_DIST_MODELS)})"
+        )
+    if n_coeffs != ROS_DIST_MODELS[model]:
+        raise _Fail(
+            f"distortion_model {model} has {ROS_DIST_MODELS[model]} coefficients, "
+            f"but distortion_coefficients has {n_coeffs}"
+        )
+
+
+def _stored_size(root: cv2.FileNode, keys: list[str]) -> Size | None:
+    has_w, has_h = WIDTH_KEY in keys, HEIGHT_KEY in keys
+    if has_w or has_h:
+        if not (has_w and has_h):
+            present, absent = (WIDTH_KEY, HEIGHT_KEY) if has_w else (HEIGHT_KEY, WIDTH_KEY)
+            raise _Fail(f"has {present} but not {absent}")
+        return _read_int(root.getNode(WIDTH_KEY), WIDTH_KEY), _read_int(root.getNode(HEIGHT_KEY), HEIGHT_KEY)
+    skey = _first_key(keys, IMAGE_SIZE_KEYS)
+    if skey is None:
+        return None
+    s = _read_matrix(root.getNode(skey), skey).ravel()
+    if s.size != 2 or not np.all(s == np.round(s)):
+        raise _Fail(f"'{skey}' must be two integers [width, height], got {s.tolist()}")
+    return int(s[0]), int(s[1])
+
+
+def _first_key(keys: list[str], names: tuple[str, ...]) -> str | None:
+    return next((n for n in names if n in keys), None)
+
+
+def _kind(node: cv2.FileNode) -> str:
+    return _NODE_KINDS.get(node.type(), "an unknown value")
+
+
+def _read_int(node: cv2.FileNode, key: str) -> int:
+    if node.type() in _NUMERIC:
+        v = node.real()
+        if np.isfinite(v) and v == int(v):
+            return int(v)
+    text = node.string() if node.isString() else _kind(node)
+    raise _Fail(f"'{key}' must be an integer, got {text!r}")
+
+
+def _read_numbers(node: cv2.FileNode, key: str) -> np.ndarray:
+    """A list of numbers, or a list of equally long lists of numbers (nested lists become 2-D)."""
+    items = [node.at(i) for i in range(node.size())]
+    if items and all(it.isSeq() for it in items):
+        rows = [_read_numbers(it, key) for it in items]
+        if any(r.ndim != 1 or r.size != rows[0].size for r in rows):
+            raise _Fail(f"'{key}' has rows of different lengths")
+        return np.array(rows)
+    out = np.empty(len(items))
+    for i, it in enumerate(items):
+        if it.type() not in _NUMERIC:
+            got = repr(it.string()) if it.isString() else _kind(it)
+            raise _Fail(f"'{key}' must contain numbers, element {i} is {got}")
+        out[i] = it.real()
+    return out
+
+
+def _read_matrix(node: cv2.FileNode, key: str) -> np.ndarray:
+    """An opencv-matrix / ROS ``{rows, cols, data}`` map, an opencv-nd-matrix, or a plain (nested) list."""
+    if node.isSeq():
+        return _read_numbers(node, key)
+    if not node.isMap():
+        raise _Fail(f"'{key}' must be a matrix (rows, cols, data) or a list of numbers, got {_kind(node)}")
+    sub = list(node.keys())
+    if "data" not in sub or not node.getNode("data").isSeq():
+        raise _Fail(f"'{key}' has no 'data' list")
+    data = _read_numbers(node.getNode("data"), f"{key}.data").ravel()
+    if "rows" in sub or "cols" in sub:
+        if not ("rows" in sub and "cols" in sub):
+            raise _Fail(f"'{key}' needs both 'rows' and 'cols'")
+        rows = _read_int(node.getNode("rows"), f"{key}.rows")
+        cols = _read_int(node.getNode("cols"), f"{key}.cols")
+        if rows < 0 or cols < 0 or rows * cols != data.size:
+            n = rows * cols
+            raise _Fail(f"'{key}': rows x cols = {rows}x{cols} = {n} but data has {data.size} numbers")
+        return data.reshape(rows, cols)
+    if "sizes" in sub:
+        sizes_node = node.getNode("sizes")
+        sizes = (
+            [int(v) for v in _read_numbers(sizes_node, f"{key}.sizes").ravel()]
+            if sizes_node.isSeq()
+            else [_read_int(sizes_node, f"{key}.sizes")]
+        )
+        if int(np.prod(sizes)) != data.size:
+            raise _Fail(f"'{key}' says sizes {sizes} but has {data.size} numbers")
+        return data.reshape(sizes)
+    return data
+
+
+def _to_python(node: cv2.FileNode) -> Any:
+    """A FileNode as plain Python (matrices as ndarrays), for CameraModel.extra."""
+    t = node.type()
+    if t == cv2.FileNode_INT:
+        return int(node.real())
+    if t == cv2.FileNode_REAL:
+        return float(node.real())
+    if t == cv2.FileNode_STRING:
+        return node.string()
+    if t == cv2.FileNode_SEQ:
+        return [_to_python(node.at(i)) for i in range(node.size())]
+    if t == cv2.FileNode_MAP:
+        sub = list(node.keys())
+        if "data" in sub:
+            try:
+                return _read_matrix(node, "extra")
+            except _Fail:
+                pass
+        return {k: _to_python(node.getNode(k)) for k in sub}
+    return None
+
+
+def _model(
+    k: np.ndarray, d: np.ndarray, size: Size, name: str, where: str, extra: dict[str, Any]
+) -> CameraModel:
+    try:
+        w, h = (int(v) for v in size)
+    except (TypeError, ValueError) as e:
+        raise _Fail(f"image size must be (width, height), got {size!r}") from e
+    return CameraModel(k.reshape(3, 3), d.ravel(), (w, h), name=name, source_file=where, extra=extra)
+
+
+# --------------------------------------------------------------------------------------------- writers
+# save_calibration(model, path, fmt) goes here, writing the same key names (FORMATS picks the writer).
+
+
+# --------------------------------------------------------------------------------------------- display
+
+
+def calibration_to_summary(model: CameraModel) -> dict[str, Any]:
+    """Plain values for display: name, size (w, h), fx, fy, cx, cy (px), dist (list), source file."""
+    k = model.camera_matrix
+    return {
+        "name": model.name,
+        "size": model.image_size,
+        "fx": float(k[0, 0]),
+        "fy": float(k[1, 1]),
+        "cx": float(k[0, 2]),
+        "cy": float(k[1, 2]),
+        "dist": [float(v) for v in model.dist_coeffs],
+        "source_file": model.source_file,
+    }

@@ -1,0 +1,73 @@
+"""``posedetector detect``: stream 6-DoF marker poses as JSON lines or a live console table."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from posedetector.calibration_io import load_calibration
+from posedetector.commands.common import add_source_args, add_tag_args, camera_settings, tag_settings
+from posedetector.errors import CalibrationFileError, InputError
+from posedetector.markers import REFINEMENTS
+from posedetector.pipeline import PosePipeline
+from posedetector.sinks import ConsoleTable, JsonlSink
+from posedetector.sources import make_source
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "detect",
+        help="detect markers and print their 6-DoF poses",
+        description="Detect markers and stream their poses: JSON lines with --jsonl, else a live table. "
+        "With --source synthetic no other flag is needed.",
+    )
+    add_source_args(p)
+    p.add_argument(
+        "--calib",
+        help="calibration file (ROS or OpenCV YAML/XML) or the folder of the original's "
+        ".npy pair; the synthetic camera supplies its own",
+    )
+    add_tag_args(p)
+    p.add_argument(
+        "--refine", choices=list(REFINEMENTS), default="subpix", help="corner refinement (default subpix)"
+    )
+    p.add_argument(
+        "--jsonl", metavar="PATH|-", help="write one JSON object per frame to PATH, or - for stdout"
+    )
+    p.add_argument("--max-frames", type=int, help="stop after N frames")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.max_frames is not None and args.max_frames < 1:
+        raise InputError(f"--max-frames {args.max_frames} must be at least 1")
+    source = make_source(camera_settings(args, realtime_default=args.jsonl is None))
+    with source:
+        info = source.info
+        hints = source.hints
+        if args.calib:
+            camera = load_calibration(args.calib, image_size=(info.width, info.height))
+        elif hints.camera_model is not None:
+            camera = hints.camera_model
+        else:
+            raise CalibrationFileError(
+                f"no calibration for {info.description}: give --calib FILE (make one with 'posedetector "
+                "calibrate'), or try --source synthetic"
+            )
+        tags = tag_settings(args, hints.dictionary, hints.marker_mm, hints.marker_sizes_mm)
+        pipeline = PosePipeline(camera, tags, args.refine)
+        sink = JsonlSink(args.jsonl) if args.jsonl else ConsoleTable(title=info.description)
+        if args.jsonl and args.jsonl != "-":
+            print(
+                f"posedetector: writing poses from {info.description} ({info.width}x{info.height}) "
+                f"to {args.jsonl}",
+                file=sys.stderr,
+            )
+        try:
+            for result in pipeline.run(source.frames(), args.max_frames):
+                sink(result)
+        except KeyboardInterrupt:
+            print("\nposedetector: stopped", file=sys.stderr)
+        finally:
+            sink.close()
+    return 0

@@ -1,0 +1,68 @@
+"""Data flows one way: source → detector → pose → sinks (JSON lines, console table, TUI, pan-tilt)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+
+from posedetector.camera_model import CameraModel
+from posedetector.markers import MarkerDetector, Refinement
+from posedetector.pose import MarkerPose, solve_marker_pose
+from posedetector.settings import TagSettings
+from posedetector.sources.base import Frame
+
+
+@dataclass
+class FrameResult:
+    frame: Frame
+    markers: list[MarkerPose]
+    latency_ms: float = 0.0
+    """Detection + pose time for this frame."""
+    extra: dict = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        """One line of the JSON-lines contract (see docs/jsonl.md)."""
+        out: dict = {"frame": self.frame.index, "timestamp_s": round(float(self.frame.timestamp_s), 6)}
+        if self.frame.name is not None:
+            out["image"] = self.frame.name
+        out["markers"] = [m.to_json() for m in self.markers]
+        out.update(self.extra)
+        return out
+
+
+class PosePipeline:
+    """Detects markers and solves each one's pose with the camera model of the frame's size."""
+
+    def __init__(self, camera: CameraModel, tags: TagSettings, refine: Refinement = "subpix") -> None:
+        self.camera = camera
+        self.tags = tags
+        self.detector = MarkerDetector(tags.dictionary, refine)
+
+    def camera_for(self, width: int, height: int) -> CameraModel:
+        if self.camera.image_size != (width, height):
+            self.camera = self.camera.for_image_size(width, height)
+        return self.camera
+
+    def process(self, frame: Frame) -> FrameResult:
+        t0 = time.perf_counter()
+        h, w = frame.image.shape[:2]
+        camera = self.camera_for(w, h)
+        poses = []
+        for det in self.detector.detect(frame.image):
+            side = self.tags.side_mm(det.marker_id)
+            rvec, tvec, err = solve_marker_pose(det.corners_px, side, camera)
+            poses.append(
+                MarkerPose(det.marker_id, self.tags.dictionary, side, det.corners_px, rvec, tvec, err)
+            )
+        poses.sort(key=lambda p: p.marker_id)
+        return FrameResult(frame, poses, (time.perf_counter() - t0) * 1000.0)
+
+    def run(self, frames: Iterable[Frame], max_frames: int | None = None) -> Iterator[FrameResult]:
+        for n, frame in enumerate(frames):
+            if max_frames is not None and n >= max_frames:
+                return
+            yield self.process(frame)
+
+
+Sink = Callable[[FrameResult], None]

@@ -1,0 +1,196 @@
+"""Planar targets the renderer can draw: markers, chessboards and ChArUco boards.
+
+Each target lives in its own plane frame (z = 0) with the same axes OpenCV uses for it, so a
+rendered pose is directly comparable with what OpenCV's detectors and ``solvePnP`` return:
+
+- marker: origin at the centre, x right, y up, z out of the printed face; corner 0 (top-left)
+  at (-L/2, L/2, 0), then clockwise, as ``SOLVEPNP_IPPE_SQUARE`` expects;
+- chessboard: origin at the first inner corner, x along a row, y down the columns (the object
+  points ``calibrateCamera`` is usually given);
+- ChArUco: OpenCV's board frame (origin at the board's top-left outer corner, x right, y down).
+
+All lengths are in mm. A texture is a float32 image in [0, 1] (0 black, 1 white) plus the affine
+map from plane mm to texture pixel coordinates (texel centres at integers, as ``cv2.remap`` wants).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+from posedetector import dictionaries
+
+MAX_TEXTURE_PX = 8192
+
+
+@dataclass(frozen=True)
+class Texture:
+    image: np.ndarray
+    plane2tex: np.ndarray
+    """(3, 3) affine map from plane (x, y, 1) in mm to texture pixel coordinates."""
+
+
+class Target:
+    """A printed planar pattern: ``cell_mm`` is the size of its smallest feature."""
+
+    cell_mm: float
+
+    def outline_mm(self) -> np.ndarray:
+        """(N, 2) polygon of the printed area (quiet zone included) in plane mm."""
+        raise NotImplementedError
+
+    def cells(self) -> tuple[np.ndarray, float, float]:
+        """(grid of cell values in {0, 1}, plane x of the grid's left edge, plane y of its top edge)."""
+        raise NotImplementedError
+
+    y_down: bool = True
+    """True when plane y grows downwards in the texture (boards); markers have y up."""
+
+    def texture(self, texels_per_mm: float) -> Texture:
+        """The pattern rasterized with an integer number of texels per cell so edges land on texel edges."""
+        grid, x0, y0 = self.cells()
+        n = max(2, math.ceil(texels_per_mm * self.cell_mm))
+        n = min(n, max(2, MAX_TEXTURE_PX // max(grid.shape)))
+        image = _kron(grid, n)
+        s = n / self.cell_mm  # texels per mm
+        sy = s if self.y_down else -s
+        # Texel i covers [i, i+1) from the left edge; its centre is at integer i in remap coordinates.
+        plane2tex = np.array([[s, 0.0, -x0 * s - 0.5], [0.0, sy, -y0 * sy - 0.5], [0.0, 0.0, 1.0]])
+        return Texture(image, plane2tex)
+
+
+def _kron(grid: np.ndarray, n: int) -> np.ndarray:
+    return np.kron(grid.astype(np.float32), np.ones((n, n), np.float32))
+
+
+@dataclass(frozen=True)
+class MarkerTarget(Target):
+    """One marker of side ``side_mm`` (outer edge of the black border) with a white quiet zone."""
+
+    dictionary: str
+    marker_id: int
+    side_mm: float = 50.0
+    quiet_zone_cells: int = 1
+
+    y_down = False
+
+    def __post_init__(self) -> None:
+        dictionaries.check_id(self.dictionary, self.marker_id)
+
+    @property
+    def cell_mm(self) -> float:  # type: ignore[override]
+        return self.side_mm / (dictionaries.info(self.dictionary).bits + 2)
+
+    def corners_mm(self) -> np.ndarray:
+        """(4, 3) corners in OpenCV's order: top-left, top-right, bottom-right, bottom-left."""
+        h = self.side_mm / 2
+        return np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], dtype=np.float64)
+
+    def outline_mm(self) -> np.ndarray:
+        h = self.side_mm / 2 + self.quiet_zone_cells * self.cell_mm
+        return np.array([[-h, h], [h, h], [h, -h], [-h, -h]])
+
+    def cells(self) -> tuple[np.ndarray, float, float]:
+        grid = _marker_cells(self.dictionary, self.marker_id)
+        q = self.quiet_zone_cells
+        grid = np.pad(grid, q, constant_values=1)
+        h = self.side_mm / 2 + q * self.cell_mm
+        return grid, -h, h
+
+
+@lru_cache(maxsize=256)
+def _marker_cells(dictionary: str, marker_id: int) -> np.ndarray:
+    bits = dictionaries.info(dictionary).bits + 2
+    k = 8
+    img = cv2.aruco.generateImageMarker(
+        dictionaries.get_dictionary(dictionary), marker_id, bits * k, borderBits=1
+    )
+    cells = (img[k // 2 :: k, k // 2 :: k] > 127).astype(np.uint8)
+    cells.setflags(write=False)
+    return cells
+
+
+@dataclass(frozen=True)
+class ChessboardTarget(Target):
+    """A chessboard with ``cols`` x ``rows`` INNER corners of ``square_mm`` squares and a white margin."""
+
+    cols: int = 9
+    rows: int = 6
+    square_mm: float = 25.0
+    margin_squares: int = 1
+
+    @property
+    def cell_mm(self) -> float:  # type: ignore[override]
+        return self.square_mm
+
+    def corners_mm(self) -> np.ndarray:
+        """(rows*cols, 3) inner corners, row by row, in the board frame."""
+        j, i = np.meshgrid(np.arange(self.cols), np.arange(self.rows))
+        pts = np.stack([j.ravel() * self.square_mm, i.ravel() * self.square_mm, np.zeros(j.size)], axis=1)
+        return pts.astype(np.float64)
+
+    def _extent(self) -> tuple[float, float, float, float]:
+        m = (1 + self.margin_squares) * self.square_mm
+        return -m, -m, (self.cols - 1) * self.square_mm + m, (self.rows - 1) * self.square_mm + m
+
+    def outline_mm(self) -> np.ndarray:
+        x0, y0, x1, y1 = self._extent()
+        return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+
+    def cells(self) -> tuple[np.ndarray, float, float]:
+        sq_y, sq_x = np.mgrid[0 : self.rows + 1, 0 : self.cols + 1]
+        grid = ((sq_x + sq_y) % 2).astype(np.uint8)  # top-left square black
+        grid = np.pad(grid, self.margin_squares, constant_values=1)
+        x0, y0, _, _ = self._extent()
+        return grid, x0, y0
+
+
+@dataclass(frozen=True)
+class CharucoTarget(Target):
+    """OpenCV's ChArUco board: ``squares_x`` x ``squares_y`` squares, drawn by OpenCV itself."""
+
+    squares_x: int = 5
+    squares_y: int = 7
+    square_mm: float = 40.0
+    marker_mm: float = 20.0
+    dictionary: str = "DICT_6X6_250"
+    legacy: bool = False
+    margin_squares: float = 0.5
+
+    @property
+    def cell_mm(self) -> float:  # type: ignore[override]
+        return self.square_mm
+
+    def board(self) -> cv2.aruco.CharucoBoard:
+        b = cv2.aruco.CharucoBoard(
+            (self.squares_x, self.squares_y),
+            self.square_mm,
+            self.marker_mm,
+            dictionaries.get_dictionary(self.dictionary),
+        )
+        b.setLegacyPattern(self.legacy)
+        return b
+
+    def corners_mm(self) -> np.ndarray:
+        """(N, 3) ChArUco corners in OpenCV's board frame and id order."""
+        return np.asarray(self.board().getChessboardCorners(), dtype=np.float64).reshape(-1, 3)
+
+    def outline_mm(self) -> np.ndarray:
+        m = self.margin_squares * self.square_mm
+        x1, y1 = self.squares_x * self.square_mm + m, self.squares_y * self.square_mm + m
+        return np.array([[-m, -m], [x1, -m], [x1, y1], [-m, y1]])
+
+    def texture(self, texels_per_mm: float) -> Texture:
+        n = max(8, math.ceil(texels_per_mm * self.square_mm))
+        n = min(n, MAX_TEXTURE_PX // (max(self.squares_x, self.squares_y) + 1))
+        size = (self.squares_x * n, self.squares_y * n)
+        img = self.board().generateImage(size, marginSize=0, borderBits=1)
+        mpx = round(self.margin_squares * n)
+        img = np.pad(img, mpx, constant_values=255).astype(np.float32) / 255.0
+        s = n / self.square_mm
+        plane2tex = np.array([[s, 0.0, mpx - 0.5], [0.0, s, mpx - 0.5], [0.0, 0.0, 1.0]])
+        return Texture(img, plane2tex)

@@ -1,0 +1,65 @@
+"""The synthetic camera: a rendered scene played as a frame source, with exact hints and ground truth."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+
+from posedetector.errors import SourceError
+from posedetector.settings import CameraSettings
+from posedetector.sim.scene import MarkerScene, default_scene
+from posedetector.sources.base import Frame, FrameSource, SceneHints, SourceInfo
+
+
+class SyntheticSource(FrameSource):
+    """Plays :func:`~posedetector.sim.scene.default_scene` (or a given scene) forever.
+
+    ``synthetic`` or ``synthetic:SEED``; ``--width/--height/--fps`` change the mode. With
+    ``realtime`` the frames are paced at the scene's fps, as a camera would deliver them.
+    """
+
+    def __init__(self, settings: CameraSettings, scene: MarkerScene | None = None) -> None:
+        self.settings = settings
+        seed = 0
+        if ":" in settings.source:
+            try:
+                seed = int(settings.source.split(":", 1)[1])
+            except ValueError:
+                raise SourceError(
+                    f"bad synthetic source {settings.source!r}: use 'synthetic' or 'synthetic:SEED'"
+                ) from None
+        if scene is None:
+            w, h = (settings.width, settings.height) if settings.width else (1280, 720)
+            scene = default_scene(w, h, settings.fps or 30.0, seed)
+        self.scene = scene
+        self.hints = SceneHints(scene.camera, scene.dictionary, 50.0, scene.marker_sizes_mm)
+        self._info = SourceInfo(
+            f"synthetic camera (seed {seed})", scene.camera.width, scene.camera.height, scene.fps, None
+        )
+        self._open = False
+
+    def open(self) -> SourceInfo:
+        self._open = True
+        return self._info
+
+    @property
+    def info(self) -> SourceInfo:
+        return self._info
+
+    def frames(self) -> Iterator[Frame]:
+        if not self._open:
+            self.open()
+        start = time.monotonic()
+        index = 0
+        while self._open:
+            image, truth = self.scene.render(index)
+            t = index / self.scene.fps
+            if self.settings.realtime:
+                delay = start + t - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+            yield Frame(image, index, t, truth=truth)
+            index += 1
+
+    def close(self) -> None:
+        self._open = False
