@@ -1,8 +1,46 @@
-"""``posedetector bench`` (filled in below)."""
+"""``posedetector bench``: detect+pose speed and accuracy beside plain OpenCV, as tables."""
+
+from __future__ import annotations
 
 import argparse
+import sys
+
+from posedetector.errors import InputError
+from posedetector.settings import RESOLUTIONS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bench", help="benchmark detect+pose against plain OpenCV")
-    p.set_defaults(func=lambda a: 0)
+    p = sub.add_parser("bench", help="benchmark detect+pose against plain OpenCV on rendered frames")
+    p.add_argument("--resolutions", default="480p,720p,1080p", help="comma-separated, from 480p, 720p, 1080p")
+    p.add_argument("--frames", type=int, default=20, help="rendered frames per resolution (default 20)")
+    p.add_argument("--repeat", type=int, default=5, help="timings per frame per round (default 5)")
+    p.add_argument(
+        "--accuracy-frames", type=int, default=48, help="frames for the accuracy table (0 skips it)"
+    )
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from posedetector import bench
+
+    resolutions = [r.strip() for r in args.resolutions.split(",") if r.strip()]
+    for r in resolutions:
+        if r not in RESOLUTIONS:
+            raise InputError(f"unknown resolution {r!r}: choose from {', '.join(RESOLUTIONS)}")
+    if args.frames < 1 or args.repeat < 1 or args.accuracy_frames < 0:
+        raise InputError("--frames and --repeat must be at least 1, --accuracy-frames at least 0")
+
+    def progress(msg: str) -> None:
+        print(f"  {msg}", file=sys.stderr, flush=True)
+
+    rows = bench.speed(resolutions, args.frames, args.repeat, ["none", "subpix"], progress)
+    print("\nSpeed: median time per frame, detect + pose of every marker (3 markers per frame), one process")
+    print(bench.format_speed(rows))
+    if args.accuracy_frames:
+        acc = bench.accuracy(args.accuracy_frames, progress)
+        print(
+            f"\nAccuracy: {args.accuracy_frames} rendered 720p frames, 50 mm marker 250-1000 mm away, "
+            "tilt up to 60 deg, blur and noise, half cluttered; 20 marker-free clutter frames"
+        )
+        print(bench.format_accuracy(acc))
+    return 0

@@ -1,0 +1,186 @@
+"""`posedetector detect` end to end: the JSON-lines contract, the synthetic camera, and bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from posedetector.cli import main
+from posedetector.settings import CameraSettings
+from posedetector.sources.synthetic import SyntheticSource
+from posedetector.transforms import rotation_angle_deg, rvec_to_matrix
+
+MARKER_KEYS = {
+    "id",
+    "dictionary",
+    "side_mm",
+    "corners_px",
+    "rvec",
+    "tvec_mm",
+    "cam2marker_mm",
+    "euler_deg",
+    "reprojection_error_px",
+}
+
+
+def run_cli(args: list[str], capsys: pytest.CaptureFixture) -> tuple[int, str, str]:
+    code = main(args)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_synthetic_jsonl_contract_and_truth(capsys: pytest.CaptureFixture) -> None:
+    code, out, _ = run_cli(["detect", "--source", "synthetic", "--jsonl", "-", "--max-frames", "5"], capsys)
+    assert code == 0
+    lines = [json.loads(x) for x in out.splitlines()]
+    assert [x["frame"] for x in lines] == [0, 1, 2, 3, 4]
+    assert lines[1]["timestamp_s"] == pytest.approx(1 / 30, abs=1e-6)
+    assert all("image" not in x for x in lines)
+    scene = SyntheticSource(CameraSettings("synthetic")).scene
+    for line in lines:
+        assert {m["id"] for m in line["markers"]} <= {7, 23, 42}
+        assert len(line["markers"]) >= 2
+        truth = scene.truth(line["timestamp_s"])
+        for m in line["markers"]:
+            assert set(m) == MARKER_KEYS
+            assert m["dictionary"] == "DICT_6X6_250"
+            assert m["side_mm"] == (80.0 if m["id"] == 42 else 50.0)  # the scene's sizes, no flags given
+            assert len(m["corners_px"]) == 4 and all(len(c) == 2 for c in m["corners_px"])
+            assert set(m["euler_deg"]) == {"roll", "pitch", "yaw"}
+            rv, tv = truth[m["id"]]
+            assert np.linalg.norm(np.array(m["tvec_mm"]) - tv) < 0.02 * np.linalg.norm(tv)
+            assert rotation_angle_deg(rvec_to_matrix(np.array(m["rvec"])), rvec_to_matrix(rv)) < 5.0
+            r = rvec_to_matrix(np.array(m["rvec"]))
+            assert np.allclose(m["cam2marker_mm"], -r.T @ np.array(m["tvec_mm"]), atol=0.01)
+
+
+def test_jsonl_to_file_and_frames_without_markers(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    folder = tmp_path / "blank"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "empty.png"), np.full((480, 640, 3), 128, np.uint8))
+    calib = tmp_path / "cam.yaml"
+    fs = cv2.FileStorage(str(calib), cv2.FILE_STORAGE_WRITE)
+    fs.write("image_width", 640)
+    fs.write("image_height", 480)
+    fs.write("camera_matrix", np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]]))
+    fs.write("distortion_coefficients", np.zeros((1, 5)))
+    fs.release()
+    out_path = tmp_path / "poses.jsonl"
+    code, _, err = run_cli(
+        ["detect", "--source", str(folder), "--calib", str(calib), "--jsonl", str(out_path)], capsys
+    )
+    assert code == 0, err
+    assert json.loads(out_path.read_text()) == {
+        "frame": 0,
+        "timestamp_s": 0.0,
+        "image": "empty.png",
+        "markers": [],
+    }
+
+
+def test_marker_size_flags_override_the_scene(capsys: pytest.CaptureFixture) -> None:
+    code, out, _ = run_cli(
+        ["detect", "--jsonl", "-", "--max-frames", "1", "--marker-mm", "25", "--marker-size", "7=100"], capsys
+    )
+    assert code == 0
+    sizes = {m["id"]: m["side_mm"] for m in json.loads(out)["markers"]}
+    assert sizes.get(7) == 100.0 and sizes.get(23) == 25.0
+
+
+def test_live_table_without_tty(capsys: pytest.CaptureFixture) -> None:
+    code, out, _ = run_cli(["detect", "--max-frames", "3", "--no-realtime"], capsys)
+    assert code == 0
+    assert "marker in camera" in out and "camera in marker" in out
+
+
+def _write_calib(path: Path, width: int, height: int) -> Path:
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    fs.write("image_width", width)
+    fs.write("image_height", height)
+    fs.write("camera_matrix", np.array([[600.0, 0, width / 2], [0, 600, height / 2], [0, 0, 1]]))
+    fs.write("distortion_coefficients", np.zeros((1, 5)))
+    fs.release()
+    return path
+
+
+@pytest.fixture
+def image_folder(tmp_path: Path) -> Path:
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "a.png"), np.full((480, 640, 3), 100, np.uint8))
+    return folder
+
+
+@pytest.mark.parametrize(
+    ("make_args", "expected"),
+    [
+        (lambda t, f: ["--source", str(f), "--calib", str(t / "missing.yaml")], "missing.yaml"),
+        (lambda t, f: ["--source", str(f), "--calib", str(_garbage(t))], "garbage.yaml"),
+        (lambda t, f: ["--source", str(f)], "no calibration"),
+        (
+            lambda t, f: ["--source", str(f), "--calib", str(_write_calib(t / "c.yaml", 800, 800))],
+            "aspect ratio",
+        ),
+        (lambda t, f: ["--source", str(f), "--calib", str(t)], "calibration_matrix.npy"),
+        (lambda t, f: ["--dict", "DICT_9X9_50"], "DICT_4X4_50"),
+        (lambda t, f: ["--marker-size", "7=abc"], "ID=MM"),
+        (lambda t, f: ["--marker-size", "300=20"], "0..249"),
+        (lambda t, f: ["--marker-mm", "-5"], "positive"),
+        (lambda t, f: ["--source", str(t / "nowhere")], "not found"),
+        (lambda t, f: ["--source", "/dev/video99"], "/dev/video99"),
+        (lambda t, f: ["--max-frames", "0"], "--max-frames"),
+        (lambda t, f: ["--resolution", "huge"], "resolution"),
+        (lambda t, f: ["--source", "synthetic:abc"], "synthetic"),
+    ],
+)
+def test_bad_input_gives_one_line_and_nonzero_exit(
+    tmp_path: Path, image_folder: Path, make_args, expected: str, capsys: pytest.CaptureFixture
+) -> None:
+    code, out, err = run_cli(
+        ["detect", "--jsonl", "-", "--max-frames", "2", *make_args(tmp_path, image_folder)], capsys
+    )
+    assert code != 0
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("posedetector: error:") and expected in lines[0]
+    assert "Traceback" not in err
+
+
+def _garbage(tmp: Path) -> Path:
+    p = tmp / "garbage.yaml"
+    p.write_bytes(b"\x00\x01 not: [a calibration")
+    return p
+
+
+def test_corrupt_video_mid_run_is_a_clear_error(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    video = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 30, (320, 240))
+    for i in range(40):
+        writer.write(np.full((240, 320, 3), i * 5, np.uint8))
+    writer.release()
+    data = video.read_bytes()
+    video.write_bytes(data[: len(data) // 2])
+    calib = _write_calib(tmp_path / "c.yaml", 320, 240)
+    code, out, err = run_cli(
+        ["detect", "--source", str(video), "--calib", str(calib), "--jsonl", "-"], capsys
+    )
+    assert code != 0
+    assert "clip.avi" in err and "Traceback" not in err
+    assert len(out.splitlines()) >= 1  # frames before the damage were still reported
+
+
+def test_real_process_exits_cleanly_without_traceback(tmp_path: Path) -> None:
+    p = subprocess.run(
+        [sys.executable, "-m", "posedetector", "detect", "--source", str(tmp_path / "none")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert p.returncode != 0
+    assert p.stderr.count("\n") == 1 and "Traceback" not in p.stderr
