@@ -445,7 +445,6 @@ def test_summarize_modes() -> None:
 
 
 def test_cli_cameras_json(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
-    monkeypatch.setattr(cli, "COMMANDS", ("cameras",))  # only this command, whatever else exists
     assert cli.main(["cameras", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     assert isinstance(data, list)
@@ -458,7 +457,6 @@ def test_cli_cameras_table(monkeypatch: pytest.MonkeyPatch, capsys: pytest.Captu
     from posedetector.commands import cameras
 
     monkeypatch.setattr(cameras, "list_cameras", lambda: [discovery.synthetic_camera()])
-    monkeypatch.setattr(cli, "COMMANDS", ("cameras",))
     assert cli.main(["cameras"]) == 0
     out = capsys.readouterr().out
     assert "Synthetic camera (built-in renderer)" in out

@@ -362,10 +362,6 @@ def test_generate_validates_before_writing(tmp_path: Path) -> None:
 
 @pytest.fixture
 def run_cli(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]):
-    # Only load this subcommand, so the test does not depend on the other commands' modules.
-    assert "generate" in cli.COMMANDS
-    monkeypatch.setattr(cli, "COMMANDS", ("generate",))
-
     def run(*argv: str) -> tuple[int, str, str]:
         rc = cli.main(["generate", *argv])
         out, err = capsys.readouterr()

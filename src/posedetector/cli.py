@@ -4,14 +4,26 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import pkgutil
 import sys
 import warnings
 
+import posedetector.commands
 from posedetector import __version__
 from posedetector.errors import PoseDetectorError
 
-# Module names under posedetector.commands; each has register(subparsers) setting func=run(args) -> int.
-COMMANDS = ("detect", "generate", "cameras", "bench")
+
+def command_modules() -> list:
+    """Every module in ``posedetector.commands`` with ``register(subparsers)``, in ``ORDER`` (then name).
+
+    ``register`` adds a parser whose ``func(args) -> int`` runs the command.
+    """
+    mods = []
+    for info in pkgutil.iter_modules(posedetector.commands.__path__):
+        mod = importlib.import_module(f"posedetector.commands.{info.name}")
+        if hasattr(mod, "register"):
+            mods.append(mod)
+    return sorted(mods, key=lambda m: (getattr(m, "ORDER", 100), m.__name__))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -22,8 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"posedetector {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMANDS:
-        importlib.import_module(f"posedetector.commands.{name}").register(sub)
+    for mod in command_modules():
+        mod.register(sub)
     return parser
 
 
