@@ -47,11 +47,16 @@ def main(argv: list[str] | None = None) -> int:
     warnings.showwarning = _warning_line
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.command is None:
-        parser.print_help()
-        return 0
+    func = getattr(args, "func", None)
+    if func is None:
+        # No subcommand: the operator's TUI when it is there, else the help.
+        try:
+            from posedetector.commands.tui import default as func
+        except ImportError:
+            parser.print_help()
+            return 0
     try:
-        return int(args.func(args) or 0)
+        return int(func(args) or 0)
     except PoseDetectorError as e:
         print(f"posedetector: error: {e}", file=sys.stderr)
         return e.exit_code
