@@ -50,25 +50,37 @@ def test_opencv_tutorial_markers_match_gold_corners(
     assert worst <= 1.0  # OpenCV's own test tolerance for these images
 
 
-def test_tutorial_poses_with_published_camera(real_data: Path) -> None:
+def _tutorial_poses(real_data: Path, refine: str) -> dict[int, np.ndarray]:
     d = real_data / "aruco-opencv-tutorial"
     img = cv2.imread(str(d / "singlemarkersoriginal.jpg"))
     camera = load_calibration(d / "tutorial_camera_params.yml", image_size=(640, 480))
-    result = PosePipeline(camera, TagSettings("DICT_6X6_250", 50.0)).process(Frame(img, 0, 0.0))
-    # Cross-check values from SOURCE.md (IPPE_SQUARE on the default corners), in metres.
+    result = PosePipeline(camera, TagSettings("DICT_6X6_250", 50.0), refine).process(Frame(img, 0, 0.0))
+    return {m.marker_id: m.tvec_mm for m in result.markers}
+
+
+def test_tutorial_poses_match_source_cross_check(real_data: Path) -> None:
+    # SOURCE.md's cross-check: IPPE_SQUARE on OpenCV's unrefined corners, tvec in metres.
     expected = {
-        23: (-0.0109, -0.0847, 0.8481),
-        40: (0.0638, 0.0734, 0.6759),
-        62: (-0.1314, -0.0053, 0.7510),
-        98: (0.1484, 0.0122, 0.7351),
-        124: (0.1198, -0.1219, 0.8816),
-        203: (-0.1586, -0.1324, 0.8780),
-    }
-    got = {m.marker_id: m.tvec_mm for m in result.markers}
+        23: (-0.0109, -0.0847, 0.8481), 40: (0.0638, 0.0734, 0.6759), 62: (-0.1314, -0.0053, 0.7510),
+        98: (0.1484, 0.0122, 0.7351), 124: (0.1198, -0.1219, 0.8816), 203: (-0.1586, -0.1324, 0.8780),
+    }  # fmt: skip
+    got = _tutorial_poses(real_data, "none")
     assert sorted(got) == sorted(expected)
     for i, t_m in expected.items():
         t = np.array(t_m) * 1000.0
-        assert np.linalg.norm(got[i] - t) < 0.02 * np.linalg.norm(t), i
+        assert np.linalg.norm(got[i] - t) < 0.002 * np.linalg.norm(t), i
+
+
+def test_edge_refinement_agrees_with_apriltag_refinement_on_real_photo(real_data: Path) -> None:
+    # Unrefined corners land inwards, so distances read long; our edge fit and OpenCV's (slow,
+    # independent) AprilTag refinement agree with each other instead.
+    ours = _tutorial_poses(real_data, "edges")
+    april = _tutorial_poses(real_data, "apriltag")
+    plain = _tutorial_poses(real_data, "none")
+    for i in april:
+        dist = np.linalg.norm(april[i])
+        assert np.linalg.norm(ours[i] - april[i]) < 0.006 * dist, i
+    assert np.median([plain[i][2] - april[i][2] for i in april]) > 5.0  # the bias we remove, in mm
 
 
 def _apriltag_reference(path: Path) -> list[np.ndarray]:

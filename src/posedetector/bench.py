@@ -65,7 +65,9 @@ def speed(
         images = [f.image for f in frames]
         cam = frames[0].camera
         for refine in refinements:
-            plain = plain_opencv(cam, frames[0].dictionary, frames[0].side_mm, refine)
+            # Our "edges" refinement runs on OpenCV's unrefined corners: compare with plain default.
+            plain_refine = "none" if refine == "edges" else refine
+            plain = plain_opencv(cam, frames[0].dictionary, frames[0].side_mm, plain_refine)
             ours = pipeline_method(
                 PosePipeline(cam, TagSettings(frames[0].dictionary, frames[0].side_mm), refine)
             )
@@ -75,7 +77,11 @@ def speed(
             for _ in range(3):  # interleave so a noisy neighbour hits both
                 t_plain += _median_ms(plain, images, repeat)
                 t_ours += _median_ms(ours, images, repeat)
-            rows.append(SpeedRow(res, refine, statistics.median(t_plain), statistics.median(t_ours)))
+            rows.append(
+                SpeedRow(
+                    res, f"{plain_refine} / {refine}", statistics.median(t_plain), statistics.median(t_ours)
+                )
+            )
             progress(f"{res} {refine}: plain {rows[-1].plain_ms:.2f} ms, ours {rows[-1].ours_ms:.2f} ms")
     return rows
 
@@ -103,7 +109,7 @@ def accuracy(
 
 def format_speed(rows: list[SpeedRow]) -> str:
     lines = [
-        "| resolution | refinement | plain OpenCV ms/frame | posedetector ms/frame | ratio |",
+        "| resolution | refinement (plain / ours) | plain OpenCV ms/frame | posedetector ms/frame | ratio |",
         "|---|---|---|---|---|",
     ]
     lines += [

@@ -14,7 +14,7 @@ import numpy as np
 
 from posedetector import dictionaries
 from posedetector.camera_model import CameraModel
-from posedetector.markers import REFINEMENTS
+from posedetector.markers import OPENCV_REFINEMENTS
 from posedetector.pose import marker_object_points
 from posedetector.sim.effects import Effects, apply_camera, clutter_background, lighting_field, to_uint8
 from posedetector.sim.renderer import Placement, Renderer
@@ -124,7 +124,7 @@ def clutter_frames(n: int, width: int = 1280, height: int = 720, seed: int = 99)
 def plain_opencv(camera: CameraModel, dictionary: str, side_mm: float, refine: str = "none") -> Method:
     """The baseline a user would write: ArucoDetector + solvePnP(IPPE_SQUARE) per marker."""
     params = cv2.aruco.DetectorParameters()
-    params.cornerRefinementMethod = REFINEMENTS[refine]
+    params.cornerRefinementMethod = OPENCV_REFINEMENTS[refine]
     det = cv2.aruco.ArucoDetector(
         cv2.aruco.getPredefinedDictionary(dictionaries.info(dictionary).constant), params
     )

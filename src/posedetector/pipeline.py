@@ -34,7 +34,7 @@ class FrameResult:
 class PosePipeline:
     """Detects markers and solves each one's pose with the camera model of the frame's size."""
 
-    def __init__(self, camera: CameraModel, tags: TagSettings, refine: Refinement = "subpix") -> None:
+    def __init__(self, camera: CameraModel, tags: TagSettings, refine: Refinement = "edges") -> None:
         self.camera = camera
         self.tags = tags
         self.detector = MarkerDetector(tags.dictionary, refine)
@@ -49,7 +49,7 @@ class PosePipeline:
         h, w = frame.image.shape[:2]
         camera = self.camera_for(w, h)
         poses = []
-        for det in self.detector.detect(frame.image):
+        for det in self.detector.detect(frame.image, camera):
             side = self.tags.side_mm(det.marker_id)
             rvec, tvec, err = solve_marker_pose(det.corners_px, side, camera)
             poses.append(

@@ -33,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     def progress(msg: str) -> None:
         print(f"  {msg}", file=sys.stderr, flush=True)
 
-    rows = bench.speed(resolutions, args.frames, args.repeat, ["none", "subpix"], progress)
+    rows = bench.speed(resolutions, args.frames, args.repeat, ["none", "subpix", "edges"], progress)
     print("\nSpeed: median time per frame, detect + pose of every marker (3 markers per frame), one process")
     print(bench.format_speed(rows))
     if args.accuracy_frames:

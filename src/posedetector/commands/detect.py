@@ -29,7 +29,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_tag_args(p)
     p.add_argument(
-        "--refine", choices=list(REFINEMENTS), default="subpix", help="corner refinement (default subpix)"
+        "--refine",
+        choices=list(REFINEMENTS),
+        default="edges",
+        help="corner refinement: edges (ours, the default) or one of OpenCV's",
     )
     p.add_argument(
         "--jsonl", metavar="PATH|-", help="write one JSON object per frame to PATH, or - for stdout"
