@@ -1,0 +1,83 @@
+"""Accuracy on rendered webcam-like frames against ground truth, beside OpenCV in the same run.
+
+The frames: 50 mm markers 250-1000 mm away, tilted up to 60°, blur, noise, uneven light, half of
+them on a cluttered background (``posedetector.evaluation``, the same as ``posedetector bench``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from posedetector.bench import pipeline_method
+from posedetector.evaluation import AccuracyStats, accuracy_frames, clutter_frames, evaluate, plain_opencv
+from posedetector.pipeline import PosePipeline
+from posedetector.settings import TagSettings
+
+
+@pytest.fixture(scope="module")
+def frames_720p():
+    return accuracy_frames(40, 1280, 720, seed=11)
+
+
+def ours(frames, side_mm: float = 50.0):
+    return pipeline_method(PosePipeline(frames[0].camera, TagSettings(frames[0].dictionary, side_mm)))
+
+
+def test_beats_opencv_subpix_with_no_flips(frames_720p) -> None:
+    cam = frames_720p[0].camera
+    ours_stats = evaluate(ours(frames_720p), frames_720p)
+    subpix = evaluate(plain_opencv(cam, "DICT_6X6_250", 50.0, "subpix"), frames_720p)
+    default = evaluate(plain_opencv(cam, "DICT_6X6_250", 50.0, "none"), frames_720p)
+    assert ours_stats.detected >= default.detected == len(frames_720p)
+    assert ours_stats.false_detections == 0
+    assert ours_stats.median_t_mm <= subpix.median_t_mm
+    assert ours_stats.flips == 0
+
+
+def test_sub_millimetre_goal_at_720p(frames_720p) -> None:
+    s: AccuracyStats = evaluate(ours(frames_720p), frames_720p)
+    assert s.median_t_mm <= 0.35
+    assert s.p90_t_mm <= 1.0
+    assert s.median_rot_deg <= 0.08
+
+
+def test_no_depth_bias_at_1m_and_2m() -> None:
+    # Unrefined and SUBPIX corners land inwards, so distances read long; ours must not.
+    for distance, side in [(1000.0, 50.0), (2000.0, 100.0)]:
+        frames = accuracy_frames(
+            16, seed=9, distance_mm=(distance, distance), side_mm=side, max_tilt_deg=30.0
+        )
+        s = evaluate(ours(frames, side), frames)
+        subpix = evaluate(plain_opencv(frames[0].camera, "DICT_6X6_250", side, "subpix"), frames)
+        assert s.detected == len(frames)
+        assert abs(s.median_depth_bias_mm) < 0.0005 * distance  # < 0.5 mm at 1 m, < 1 mm at 2 m
+        assert subpix.median_depth_bias_mm > 0.003 * distance  # the bias really is there to remove
+
+
+def test_1080p() -> None:
+    frames = accuracy_frames(12, 1920, 1080, seed=5)
+    s = evaluate(ours(frames), frames)
+    assert s.detected == len(frames) and s.flips == 0
+    assert s.median_t_mm <= 0.35
+
+
+def test_zero_false_detections_on_clutter() -> None:
+    frames = clutter_frames(12)
+    ours_method = ours(accuracy_frames(1, seed=2))
+    assert sum(len(ours_method(img)) for img in frames) == 0
+
+
+def test_refinement_never_worse_than_unrefined_corners(frames_720p) -> None:
+    # Where the edge fit cannot measure a marker it must fall back, not make things worse.
+    cam = frames_720p[0].camera
+    mine = ours(frames_720p)
+    plain = plain_opencv(cam, "DICT_6X6_250", 50.0, "none")
+    worse = 0
+    for f in frames_720p:
+        a = {i: t for i, _, t in mine(f.image)}
+        b = {i: t for i, _, t in plain(f.image)}
+        for i, (_, tv) in f.truth.items():
+            if i in a and i in b and np.linalg.norm(a[i] - tv) > np.linalg.norm(b[i] - tv) + 1.0:
+                worse += 1
+    assert worse <= 1
