@@ -184,3 +184,25 @@ def test_real_process_exits_cleanly_without_traceback(tmp_path: Path) -> None:
     )
     assert p.returncode != 0
     assert p.stderr.count("\n") == 1 and "Traceback" not in p.stderr
+
+
+def test_ctrl_c_stops_cleanly(tmp_path: Path) -> None:
+    import signal
+    import time
+
+    out = tmp_path / "poses.jsonl"
+    p = subprocess.Popen(
+        [sys.executable, "-m", "posedetector", "detect", "--jsonl", str(out), "--realtime"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and (not out.exists() or out.read_text().count("\n") < 3):
+        time.sleep(0.1)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=30)
+    assert p.returncode == 0, err
+    assert "Traceback" not in err and "stopped" in err
+    lines = out.read_text().splitlines()
+    assert len(lines) >= 3 and all(json.loads(x)["markers"] is not None for x in lines)
