@@ -26,6 +26,7 @@ MARKER_KEYS = {
     "cam2marker_mm",
     "euler_deg",
     "reprojection_error_px",
+    "ambiguity",
 }
 
 

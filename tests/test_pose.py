@@ -92,3 +92,27 @@ def test_per_id_sizes_scale_the_distance() -> None:
     assert right.side_mm == 80.0
     assert right.tvec_mm[2] == pytest.approx(600.0, rel=0.01)
     assert wrong.tvec_mm[2] == pytest.approx(600.0 * 50 / 80, rel=0.01)
+
+
+def test_stream_keeps_the_consistent_solution_when_ippe_is_ambiguous() -> None:
+    # A small, nearly fronto-parallel marker: single frames sometimes pick the mirrored IPPE pose.
+    cam = default_camera(640, 480)
+    renderer = Renderer(cam, 3)
+    target = MarkerTarget("DICT_6X6_250", 3, 50.0)
+    effects = Effects(0.9, 0.02, 0.01, 0.0, False)
+    stream = PosePipeline(cam, TagSettings("DICT_6X6_250", 50.0))
+    single_flips = stream_flips = 0
+    ambiguities = []
+    for k in range(40):
+        r = rot_x(8) @ rot_y(2 * np.sin(k / 10)) @ FACING_CAMERA
+        t = np.array([20 + k * 0.5, -10, 900.0])
+        radiance = renderer.render([Placement(target, matrix_to_rvec(r), t)], 0.6)
+        frame = Frame(to_uint8(apply_camera(radiance, effects, np.random.default_rng(k))), k, k / 30)
+        single = PosePipeline(cam, TagSettings("DICT_6X6_250", 50.0)).process(frame).markers[0]
+        streamed = stream.process(frame).markers[0]
+        ambiguities.append(single.ambiguity)
+        single_flips += rotation_angle_deg(rvec_to_matrix(single.rvec), r) > 10
+        stream_flips += rotation_angle_deg(rvec_to_matrix(streamed.rvec), r) > 10
+    assert single_flips >= 1  # the sequence really is ambiguous for one-frame IPPE
+    assert max(ambiguities) > PosePipeline.AMBIGUOUS
+    assert stream_flips == 0

@@ -6,9 +6,11 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from posedetector.camera_model import CameraModel
 from posedetector.markers import MarkerDetector, Refinement
-from posedetector.pose import MarkerPose, solve_marker_pose
+from posedetector.pose import MarkerPose, solve_marker_candidates
 from posedetector.settings import TagSettings
 from posedetector.sources.base import Frame
 
@@ -34,10 +36,15 @@ class FrameResult:
 class PosePipeline:
     """Detects markers and solves each one's pose with the camera model of the frame's size."""
 
+    AMBIGUOUS = 0.6
+    """Above this error ratio the two IPPE poses are too close to call from one frame."""
+
     def __init__(self, camera: CameraModel, tags: TagSettings, refine: Refinement = "edges") -> None:
         self.camera = camera
         self.tags = tags
         self.detector = MarkerDetector(tags.dictionary, refine)
+        self._last_rvec: dict[int, np.ndarray] = {}
+        """Each marker's rotation in the previous frame: in a stream, ambiguous views keep to it."""
 
     def camera_for(self, width: int, height: int) -> CameraModel:
         if self.camera.image_size != (width, height):
@@ -51,10 +58,25 @@ class PosePipeline:
         poses = []
         for det in self.detector.detect(frame.image, camera):
             side = self.tags.side_mm(det.marker_id)
-            rvec, tvec, err = solve_marker_pose(det.corners_px, side, camera)
+            cands = solve_marker_candidates(det.corners_px, side, camera)
+            prev = self._last_rvec.get(det.marker_id)
+            if prev is not None and cands.ambiguity > self.AMBIGUOUS:
+                rvec, tvec, err = cands.closest_to(prev)
+            else:
+                rvec, tvec, err = cands.solutions[0]
             poses.append(
-                MarkerPose(det.marker_id, self.tags.dictionary, side, det.corners_px, rvec, tvec, err)
+                MarkerPose(
+                    det.marker_id,
+                    self.tags.dictionary,
+                    side,
+                    det.corners_px,
+                    rvec,
+                    tvec,
+                    err,
+                    cands.ambiguity,
+                )
             )
+        self._last_rvec = {p.marker_id: p.rvec for p in poses}
         poses.sort(key=lambda p: p.marker_id)
         return FrameResult(frame, poses, (time.perf_counter() - t0) * 1000.0)
 
