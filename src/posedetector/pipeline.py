@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from posedetector.camera_model import CameraModel
+from posedetector.filters import PoseFilter
 from posedetector.markers import MarkerDetector, Refinement
 from posedetector.pose import MarkerPose, solve_marker_candidates
 from posedetector.settings import TagSettings
@@ -39,10 +40,18 @@ class PosePipeline:
     AMBIGUOUS = 0.6
     """Above this error ratio the two IPPE poses are too close to call from one frame."""
 
-    def __init__(self, camera: CameraModel, tags: TagSettings, refine: Refinement = "edges") -> None:
+    def __init__(
+        self,
+        camera: CameraModel,
+        tags: TagSettings,
+        refine: Refinement = "edges",
+        pose_filter: PoseFilter | None = None,
+    ) -> None:
         self.camera = camera
         self.tags = tags
         self.detector = MarkerDetector(tags.dictionary, refine)
+        self.pose_filter = pose_filter
+        """Temporal filter for streams (``None``: every frame on its own)."""
         self._last_rvec: dict[int, np.ndarray] = {}
         """Each marker's rotation in the previous frame: in a stream, ambiguous views keep to it."""
 
@@ -77,6 +86,8 @@ class PosePipeline:
                 )
             )
         self._last_rvec = {p.marker_id: p.rvec for p in poses}
+        if self.pose_filter is not None:
+            poses = self.pose_filter(poses, frame.timestamp_s)
         poses.sort(key=lambda p: p.marker_id)
         return FrameResult(frame, poses, (time.perf_counter() - t0) * 1000.0)
 

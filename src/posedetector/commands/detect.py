@@ -8,6 +8,7 @@ import sys
 from posedetector.calibration_io import load_calibration
 from posedetector.commands.common import add_source_args, add_tag_args, camera_settings, tag_settings
 from posedetector.errors import CalibrationFileError, InputError
+from posedetector.filters import PoseFilter
 from posedetector.markers import REFINEMENTS
 from posedetector.pipeline import PosePipeline
 from posedetector.sinks import ConsoleTable, JsonlSink
@@ -35,6 +36,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="corner refinement: edges (ours, the default) or one of OpenCV's",
     )
     p.add_argument(
+        "--filter",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="One Euro temporal filter on poses (default: on for the live table, off with --jsonl; "
+        "about 1/3 frame of lag at 0.2 m/s)",
+    )
+    p.add_argument(
         "--jsonl", metavar="PATH|-", help="write one JSON object per frame to PATH, or - for stdout"
     )
     p.add_argument("--max-frames", type=int, help="stop after N frames")
@@ -58,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
                 "calibrate'), or try --source synthetic"
             )
         tags = tag_settings(args, hints.dictionary, hints.marker_mm, hints.marker_sizes_mm)
-        pipeline = PosePipeline(camera, tags, args.refine)
+        use_filter = args.jsonl is None if args.filter is None else args.filter
+        pipeline = PosePipeline(camera, tags, args.refine, PoseFilter() if use_filter else None)
         sink = JsonlSink(args.jsonl) if args.jsonl else ConsoleTable(title=info.description)
         if args.jsonl and args.jsonl != "-":
             print(
