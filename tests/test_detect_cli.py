@@ -27,6 +27,7 @@ MARKER_KEYS = {
     "euler_deg",
     "reprojection_error_px",
     "ambiguity",
+    "sigma_mm",
 }
 
 

@@ -29,6 +29,8 @@ class Detection:
 
     marker_id: int
     corners_px: np.ndarray
+    corner_sigma_px: float | None = None
+    """Standard error of each corner coordinate, when the refinement measured it."""
 
 
 def detector_parameters(refine: Refinement = "edges") -> cv2.aruco.DetectorParameters:
@@ -68,8 +70,10 @@ class MarkerDetector:
         if ids is None:
             return []
         pts = [c.reshape(4, 2).astype(np.float64) for c in corners]
+        sigmas: list[float | None] = [None] * len(pts)
         if self.refine == "edges":
-            refined = EdgeRefiner(camera).refine_many(gray, pts, self._cells)
-            pts = [r if r is not None else p for r, p in zip(refined, pts, strict=True)]
-        out = [Detection(int(i), p) for i, p in zip(ids.ravel(), pts, strict=True)]
+            for k, r in enumerate(EdgeRefiner(camera).refine_many(gray, pts, self._cells)):
+                if r is not None:
+                    pts[k], sigmas[k] = r
+        out = [Detection(int(i), p, sg) for i, p, sg in zip(ids.ravel(), pts, sigmas, strict=True)]
         return out

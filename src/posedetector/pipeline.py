@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from posedetector.camera_model import CameraModel
 from posedetector.filters import PoseFilter
 from posedetector.markers import MarkerDetector, Refinement
-from posedetector.pose import MarkerPose, solve_marker_candidates
+from posedetector.pose import MarkerPose, solve_marker_candidates, translation_sigma_mm
 from posedetector.settings import TagSettings
 from posedetector.sources.base import Frame
 
@@ -73,18 +73,11 @@ class PosePipeline:
                 rvec, tvec, err = cands.closest_to(prev)
             else:
                 rvec, tvec, err = cands.solutions[0]
-            poses.append(
-                MarkerPose(
-                    det.marker_id,
-                    self.tags.dictionary,
-                    side,
-                    det.corners_px,
-                    rvec,
-                    tvec,
-                    err,
-                    cands.ambiguity,
-                )
-            )
+            sigma = None
+            if det.corner_sigma_px is not None:
+                sigma = translation_sigma_mm(rvec, tvec, side, camera, det.corner_sigma_px)
+            pose = MarkerPose(det.marker_id, self.tags.dictionary, side, det.corners_px, rvec, tvec, err)
+            poses.append(replace(pose, ambiguity=cands.ambiguity, sigma_mm=sigma))
         self._last_rvec = {p.marker_id: p.rvec for p in poses}
         if self.pose_filter is not None:
             poses = self.pose_filter(poses, frame.timestamp_s)

@@ -38,6 +38,8 @@ class MarkerPose:
     """RMS distance between the detected corners and the corners reprojected from the pose."""
     ambiguity: float = 0.0
     """Reprojection error of this pose / that of the other IPPE solution: near 1 is ambiguous."""
+    sigma_mm: np.ndarray | None = None
+    """Predicted standard deviation of ``tvec_mm`` (x, y, z in the camera frame), when known."""
 
     @property
     def marker2cam(self) -> np.ndarray:
@@ -71,6 +73,7 @@ class MarkerPose:
             "euler_deg": {"roll": round(roll, 3), "pitch": round(pitch, 3), "yaw": round(yaw, 3)},
             "reprojection_error_px": round(self.reprojection_error_px, 4),
             "ambiguity": round(self.ambiguity, 3),
+            "sigma_mm": None if self.sigma_mm is None else [round(float(x), 4) for x in self.sigma_mm],
         }
 
 
@@ -117,3 +120,58 @@ def solve_marker_pose(
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """marker2cam (rvec, tvec_mm) and the RMS reprojection error in px of the best solution."""
     return solve_marker_candidates(corners_px, side_mm, camera).solutions[0]
+
+
+# calibrateCameraExtended's order of the intrinsics' standard deviations.
+INTRINSIC_NAMES = (
+    "fx",
+    "fy",
+    "cx",
+    "cy",
+    "k1",
+    "k2",
+    "p1",
+    "p2",
+    "k3",
+    "k4",
+    "k5",
+    "k6",
+    "s1",
+    "s2",
+    "s3",
+    "s4",
+)
+
+
+def intrinsics_std(camera: CameraModel) -> np.ndarray | None:
+    """Standard deviations of (fx, fy, cx, cy, distortion...) from the calibration file, if it has them."""
+    raw = camera.extra.get("intrinsics_std")
+    if raw is None:
+        return None
+    if isinstance(raw, dict):
+        n = 4 + camera.dist_coeffs.size
+        return np.array([float(raw.get(k, 0.0)) for k in INTRINSIC_NAMES[:n]])
+    return np.asarray(raw, dtype=np.float64).ravel()
+
+
+def translation_sigma_mm(
+    rvec: np.ndarray, tvec_mm: np.ndarray, side_mm: float, camera: CameraModel, corner_sigma_px: float
+) -> np.ndarray:
+    """σ of the marker's position (x, y, z mm, camera frame) from corner noise and calibration uncertainty.
+
+    First-order propagation through the projection: Cov = σ²(JᵀJ)⁻¹ for corner noise σ (px) per
+    coordinate, plus A·J_k·Σ_k·J_kᵀ·Aᵀ with A = (JᵀJ)⁻¹Jᵀ for the intrinsics' covariance Σ_k (diagonal,
+    from the calibration's standard deviations).
+    """
+    obj = marker_object_points(side_mm)
+    _, jac = cv2.projectPoints(obj, rvec, tvec_mm, camera.camera_matrix, camera.dist_coeffs)
+    jp = jac[:, :6]  # d(corners)/d(rvec, tvec)
+    jtj_inv = np.linalg.pinv(jp.T @ jp)
+    cov = corner_sigma_px**2 * jtj_inv
+    std = intrinsics_std(camera)
+    if std is not None:
+        # Columns after rvec, tvec: fx, fy, cx, cy, then the distortion coefficients.
+        jk = jac[:, 6 : 6 + min(std.size, jac.shape[1] - 6)]
+        a = jtj_inv @ jp.T
+        cov = cov + a @ jk @ np.diag(std[: jk.shape[1]] ** 2) @ jk.T @ a.T
+    return np.sqrt(np.clip(np.diag(cov)[3:6], 0.0, None))

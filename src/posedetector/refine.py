@@ -25,6 +25,9 @@ PROFILE_SAMPLES = 13
 EDGE_SAMPLES = 64
 """Profiles along each edge, spread over its middle 76 % (the corners themselves are blurred)."""
 
+CORNER_SIGMA_FACTOR = 2.5
+"""Corner σ / (edge-fit RMS / √N): the offset error plus the direction error's lever arm."""
+
 _UNIT_PROFILE = np.linspace(-1.0, 1.0, PROFILE_SAMPLES)
 _CENTRE_DISTANCE = np.abs(np.arange(PROFILE_SAMPLES - 1) - PROFILE_SAMPLES // 2)
 _T = np.concatenate([[0.0], np.linspace(0.12, 0.88, EDGE_SAMPLES)])[None, None, :, None]
@@ -33,10 +36,11 @@ _PREV = np.array([3, 0, 1, 2])
 _OPPOSITE = np.array([2, 3, 0, 1])
 
 
-def _fit_lines(pts: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _fit_lines(pts: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Total-least-squares lines ``n·p = c`` (|n| = 1) through each row of ``pts`` (E, n, 2).
 
     Points where ``mask`` is False are ignored; one round drops outliers beyond 3 RMS.
+    Returns normals (E, 2), offsets (E,), the RMS residual (E,) and the points used (E,).
     """
     w = mask.astype(np.float64)
     for _ in range(2):
@@ -54,7 +58,7 @@ def _fit_lines(pts: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarra
         if np.all(inlier | (w == 0)):
             break
         w = w * inlier
-    return normal, (normal * mean).sum(axis=1)
+    return normal, (normal * mean).sum(axis=1), rms, w.sum(axis=1)
 
 
 def _bilinear(gray: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -124,12 +128,14 @@ class EdgeRefiner:
 
     def refine(self, image: np.ndarray, corners_px: np.ndarray, cells: int) -> np.ndarray | None:
         """One marker: refined (4, 2) corners in px, or None when its edges cannot be measured."""
-        return self.refine_many(image, [corners_px], cells)[0]
+        out = self.refine_many(image, [corners_px], cells)[0]
+        return None if out is None else out[0]
 
     def refine_many(
         self, image: np.ndarray, corners_px: list[np.ndarray], cells: int
-    ) -> list[np.ndarray | None]:
-        """Refine every marker of a frame; None for a marker whose edges could not be measured.
+    ) -> list[tuple[np.ndarray, float] | None]:
+        """Refine every marker of a frame: (corners (4, 2) px, corner σ px) or None when its edges
+        could not be measured. The σ is the standard error of each corner from the edge fits.
 
         ``cells`` is the markers' side in cells (code bits + 2 for the border): each profile
         across an edge spans ``half_cells`` of a cell either side, within the black border on
@@ -143,16 +149,22 @@ class EdgeRefiner:
         valid = cell_px >= 2.0
         und = self._undistort(corners)
         for _ in range(self.iterations):
-            und, ok = self._refine_once(gray, und, cells)
+            und, ok, sigma = self._refine_once(gray, und, cells)
             valid &= ok
+        scale = self.camera.fx if self.camera is not None else 1.0  # normalized → px
         refined = self._distort(und)
         # A corner that jumped means the edges were not what we thought: keep the caller's corners.
         jump = np.abs(refined - corners).max(axis=(1, 2))
         valid &= np.isfinite(jump) & (jump <= np.maximum(2.0, cell_px))
-        return [refined[k] if valid[k] else None for k in range(len(corners))]
+        return [(refined[k], float(sigma[k] * scale)) if valid[k] else None for k in range(len(corners))]
 
-    def _refine_once(self, gray: np.ndarray, und: np.ndarray, cells: int) -> tuple[np.ndarray, np.ndarray]:
-        """One pass over all edges of all markers: undistorted corners (K, 4, 2) in and out."""
+    def _refine_once(
+        self, gray: np.ndarray, und: np.ndarray, cells: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One pass over all edges of all markers: undistorted corners (K, 4, 2) in and out.
+
+        Also returns which markers succeeded and each one's corner uncertainty (same units as ``und``).
+        """
         k_markers, n, m = len(und), EDGE_SAMPLES, PROFILE_SAMPLES
         # Samples on each edge (and the corner itself, t = 0): straight in undistorted space,
         # so curved like the edge in the image.
@@ -177,10 +189,13 @@ class EdgeRefiner:
         edge_px = on_edge.reshape(4 * k_markers, n, 2) + offset[..., None] * normal.reshape(
             4 * k_markers, n, 2
         )
-        normal_l, c_l = _fit_lines(self._undistort(edge_px), found)
+        normal_l, c_l, rms, count = _fit_lines(self._undistort(edge_px), found)
         new_und, ok = _intersect_adjacent(normal_l.reshape(k_markers, 4, 2), c_l.reshape(k_markers, 4))
         ok &= enough
-        return np.where(ok[:, None, None], new_und, und), ok
+        # A line's offset is known to rms/√N at its centroid; its direction error adds ~2.3x that at
+        # the ends, where the corners are (samples spread over the middle 76 % of the edge).
+        sigma = (CORNER_SIGMA_FACTOR * rms / np.sqrt(np.maximum(count, 1))).reshape(k_markers, 4).mean(axis=1)
+        return np.where(ok[:, None, None], new_und, und), ok, sigma
 
     def _edge_offsets(self, prof: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Sub-pixel position (px along the normal) of the dark-to-light step in each profile, and a mask.

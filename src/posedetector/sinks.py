@@ -56,7 +56,7 @@ class ConsoleTable:
             f"{self.title}  frame {r.frame.index}  t={r.frame.timestamp_s:7.2f}s  {fps:5.1f} fps  "
             f"detect+pose {r.latency_ms:5.1f} ms  (Ctrl+C stops)",
             f"{'id':>5} | {'marker in camera: x, y, z mm':^28} | {'camera in marker: x, y, z mm':^28} | "
-            f"{'roll':>7} {'pitch':>7} {'yaw':>7} deg | {'err px':>6}",
+            f"{'roll':>7} {'pitch':>7} {'yaw':>7} deg | {'err px':>6} | {'σz mm':>6}",
         ]
         for m in r.markers:
             t, c = m.tvec_mm, m.cam2marker_mm
@@ -64,7 +64,8 @@ class ConsoleTable:
             lines.append(
                 f"{m.marker_id:>5} | {t[0]:8.1f} {t[1]:8.1f} {t[2]:9.1f} | "
                 f"{c[0]:8.1f} {c[1]:8.1f} {c[2]:9.1f} | "
-                f"{roll:7.2f} {pitch:7.2f} {yaw:7.2f}     | {m.reprojection_error_px:6.3f}"
+                f"{roll:7.2f} {pitch:7.2f} {yaw:7.2f}     | {m.reprojection_error_px:6.3f} | "
+                + ("     -" if m.sigma_mm is None else f"{m.sigma_mm[2]:6.2f}")
             )
         if not r.markers:
             lines.append("   (no markers in view)")
