@@ -130,3 +130,30 @@ def format_accuracy(rows: list[tuple[str, object, int]]) -> str:
             f"{s.median_rot_deg:.3f} | {s.flips} | {s.median_depth_bias_mm:+.2f} | {false} |"
         )  # type: ignore[attr-defined]
     return "\n".join(lines)
+
+
+def tracking_speed(n_frames: int = 90, rounds: int = 3) -> tuple[float, float, int]:
+    """Median ms/frame on the synthetic camera's moving markers at 720p.
+
+    Returns (full-frame search, tracking, whole-frame searches made by the tracker).
+    """
+    from posedetector.settings import CameraSettings
+    from posedetector.sources.synthetic import SyntheticSource
+
+    source = SyntheticSource(CameraSettings("synthetic", 1280, 720, realtime=False))
+    h = source.hints
+    tags = TagSettings(h.dictionary, h.marker_mm, h.marker_sizes_mm)
+    frames = [source.scene.render(i)[0] for i in range(n_frames)]
+    t_full: list[float] = []
+    t_track: list[float] = []
+    searches = 0
+    for _ in range(rounds):
+        for tracking, times in ((False, t_full), (True, t_track)):
+            pipe = PosePipeline(h.camera_model, tags, tracking=tracking)
+            for k, img in enumerate(frames):
+                t0 = time.perf_counter()
+                pipe.process(Frame(img, k, k / 30))
+                times.append((time.perf_counter() - t0) * 1000.0)
+            if tracking:
+                searches = pipe.detector.full_searches  # type: ignore[attr-defined]
+    return statistics.median(t_full), statistics.median(t_track), searches

@@ -65,15 +65,100 @@ class MarkerDetector:
         )
 
     def detect(self, image: np.ndarray, camera: CameraModel | None = None) -> list[Detection]:
+        """Every marker in the frame."""
         gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        return self._refine(gray, self._find(gray), camera)
+
+    def _find(self, gray: np.ndarray, origin: tuple[int, int] = (0, 0)) -> list[tuple[int, np.ndarray]]:
+        """OpenCV's detection: (id, corners (4, 2) px) in the coordinates of the image ``gray`` came from."""
         corners, ids, _rejected = self._detector.detectMarkers(gray)
         if ids is None:
             return []
-        pts = [c.reshape(4, 2).astype(np.float64) for c in corners]
+        off = np.array(origin, dtype=np.float64)
+        return [
+            (int(i), c.reshape(4, 2).astype(np.float64) + off)
+            for i, c in zip(ids.ravel(), corners, strict=True)
+        ]
+
+    def _refine(
+        self, gray: np.ndarray, found: list[tuple[int, np.ndarray]], camera: CameraModel | None
+    ) -> list[Detection]:
+        pts = [c for _, c in found]
         sigmas: list[float | None] = [None] * len(pts)
         if self.refine == "edges":
             for k, r in enumerate(EdgeRefiner(camera).refine_many(gray, pts, self._cells)):
                 if r is not None:
                     pts[k], sigmas[k] = r
-        out = [Detection(int(i), p, sg) for i, p, sg in zip(ids.ravel(), pts, sigmas, strict=True)]
-        return out
+        return [Detection(i, p, sg) for (i, _), p, sg in zip(found, pts, sigmas, strict=True)]
+
+
+class TrackingDetector(MarkerDetector):
+    """For streams: looks for each marker near where it was in the previous frame.
+
+    Only windows around the last corners are searched; the whole frame is searched every
+    ``full_every`` frames (to find markers that came into view) and whenever a tracked marker
+    is not found in its window. The windows grow with the marker (``margin`` of its side) so a
+    marker moving that far between frames is still found.
+    """
+
+    def __init__(
+        self,
+        dictionary: str,
+        refine: Refinement = "edges",
+        params: cv2.aruco.DetectorParameters | None = None,
+        full_every: int = 15,
+        margin: float = 0.75,
+    ) -> None:
+        super().__init__(dictionary, refine, params)
+        self.full_every = full_every
+        self.margin = margin
+        self._tracks: list[tuple[int, np.ndarray]] = []
+        self._since_full = 0
+        self.full_searches = 0
+        """How many frames needed a whole-frame search (for benchmarks and tests)."""
+
+    def reset(self) -> None:
+        self._tracks, self._since_full = [], 0
+
+    def _windows(self, shape: tuple[int, int]) -> list[tuple[int, int, int, int]]:
+        h, w = shape
+        boxes = []
+        for _, c in self._tracks:
+            side = float(np.linalg.norm(c[1] - c[0]) + np.linalg.norm(c[2] - c[1])) / 2
+            pad = self.margin * side + 8
+            x0, y0 = np.floor(c.min(axis=0) - pad).astype(int)
+            x1, y1 = np.ceil(c.max(axis=0) + pad).astype(int)
+            boxes.append([max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)])
+        # Merge overlapping windows so no pixel is searched twice.
+        merged = True
+        while merged:
+            merged = False
+            for i in range(len(boxes)):
+                for j in range(i + 1, len(boxes)):
+                    a, b = boxes[i], boxes[j]
+                    if a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]:
+                        boxes[i] = [min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])]
+                        del boxes[j]
+                        merged = True
+                        break
+                if merged:
+                    break
+        return [tuple(b) for b in boxes if b[2] - b[0] > 8 and b[3] - b[1] > 8]  # type: ignore[misc]
+
+    def detect(self, image: np.ndarray, camera: CameraModel | None = None) -> list[Detection]:
+        gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        found: list[tuple[int, np.ndarray]] | None = None
+        if self._tracks and self._since_full < self.full_every:
+            found = []
+            for x0, y0, x1, y1 in self._windows(gray.shape):
+                found += self._find(gray[y0:y1, x0:x1], (x0, y0))
+            if sorted(i for i, _ in found) != sorted(i for i, _ in self._tracks):
+                found = None  # lost one (or found a stranger): look everywhere
+        if found is None:
+            found = self._find(gray)
+            self._since_full = 0
+            self.full_searches += 1
+        else:
+            self._since_full += 1
+        self._tracks = found
+        return self._refine(gray, found, camera)

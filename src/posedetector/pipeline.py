@@ -10,7 +10,7 @@ import numpy as np
 
 from posedetector.camera_model import CameraModel
 from posedetector.filters import PoseFilter
-from posedetector.markers import MarkerDetector, Refinement
+from posedetector.markers import MarkerDetector, Refinement, TrackingDetector
 from posedetector.pose import MarkerPose, solve_marker_candidates, translation_sigma_mm
 from posedetector.settings import TagSettings
 from posedetector.sources.base import Frame
@@ -46,10 +46,12 @@ class PosePipeline:
         tags: TagSettings,
         refine: Refinement = "edges",
         pose_filter: PoseFilter | None = None,
+        tracking: bool = False,
     ) -> None:
         self.camera = camera
         self.tags = tags
-        self.detector = MarkerDetector(tags.dictionary, refine)
+        self.detector = (TrackingDetector if tracking else MarkerDetector)(tags.dictionary, refine)
+        """With ``tracking``, each frame is searched near the markers of the previous one first."""
         self.pose_filter = pose_filter
         """Temporal filter for streams (``None``: every frame on its own)."""
         self._last_rvec: dict[int, np.ndarray] = {}

@@ -36,6 +36,12 @@ def run(args: argparse.Namespace) -> int:
     rows = bench.speed(resolutions, args.frames, args.repeat, ["none", "subpix", "edges"], progress)
     print("\nSpeed: median time per frame, detect + pose of every marker (3 markers per frame), one process")
     print(bench.format_speed(rows))
+    if "720p" in resolutions:
+        progress("tracking: rendering 90 frames of the synthetic camera at 720p")
+        full, tracked, searches = bench.tracking_speed()
+        print("\nTracking: synthetic camera, 3 moving markers, 720p, 90 frames, median ms/frame")
+        print("| full-frame search | tracking | speed-up | whole-frame searches |\n|---|---|---|---|")
+        print(f"| {full:.2f} | {tracked:.2f} | {full / tracked:.2f}x | {searches} of 90 |")
     if args.accuracy_frames:
         acc = bench.accuracy(args.accuracy_frames, progress)
         print(

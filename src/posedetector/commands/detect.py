@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from posedetector.calibration_io import load_calibration
 from posedetector.commands.common import add_source_args, add_tag_args, camera_settings, tag_settings
@@ -34,6 +35,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         choices=list(REFINEMENTS),
         default="edges",
         help="corner refinement: edges (ours, the default) or one of OpenCV's",
+    )
+    p.add_argument(
+        "--tracking",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="search near each marker's last position first, the whole frame every 15 frames "
+        "(default: on, except for folders of images)",
     )
     p.add_argument(
         "--filter",
@@ -67,7 +75,8 @@ def run(args: argparse.Namespace) -> int:
             )
         tags = tag_settings(args, hints.dictionary, hints.marker_mm, hints.marker_sizes_mm)
         use_filter = args.jsonl is None if args.filter is None else args.filter
-        pipeline = PosePipeline(camera, tags, args.refine, PoseFilter() if use_filter else None)
+        tracking = not Path(args.source).is_dir() if args.tracking is None else args.tracking
+        pipeline = PosePipeline(camera, tags, args.refine, PoseFilter() if use_filter else None, tracking)
         sink = JsonlSink(args.jsonl) if args.jsonl else ConsoleTable(title=info.description)
         if args.jsonl and args.jsonl != "-":
             print(
