@@ -9,8 +9,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from posedetector.camera_model import CameraModel
+from posedetector.errors import InputError
 from posedetector.filters import PoseFilter
 from posedetector.markers import MarkerDetector, Refinement, TrackingDetector
+from posedetector.objects import ObjectPose, RigidObject, solve_object
 from posedetector.pose import MarkerPose, solve_marker_candidates, translation_sigma_mm
 from posedetector.settings import TagSettings
 from posedetector.sources.base import Frame
@@ -22,6 +24,8 @@ class FrameResult:
     markers: list[MarkerPose]
     latency_ms: float = 0.0
     """Detection + pose time for this frame."""
+    objects: list[ObjectPose] | None = None
+    """Poses of the configured rigid objects in view (None when no object is configured)."""
     extra: dict = field(default_factory=dict)
 
     def to_json(self) -> dict:
@@ -30,6 +34,8 @@ class FrameResult:
         if self.frame.name is not None:
             out["image"] = self.frame.name
         out["markers"] = [m.to_json() for m in self.markers]
+        if self.objects is not None:
+            out["objects"] = [o.to_json() for o in self.objects]
         out.update(self.extra)
         return out
 
@@ -47,9 +53,20 @@ class PosePipeline:
         refine: Refinement = "edges",
         pose_filter: PoseFilter | None = None,
         tracking: bool = False,
+        objects: list[RigidObject] | None = None,
     ) -> None:
         self.camera = camera
-        self.tags = tags
+        self.objects = list(objects or [])
+        # A marker that belongs to an object has the size the object says.
+        sizes = dict(tags.marker_sizes_mm)
+        for obj in self.objects:
+            if obj.dictionary != tags.dictionary:
+                raise InputError(
+                    f"object {obj.name!r} uses {obj.dictionary}, but markers are {tags.dictionary}"
+                )
+            for i, c in obj.corners_mm.items():
+                sizes[i] = float(np.linalg.norm(c[1] - c[0]))
+        self.tags = replace(tags, marker_sizes_mm=sizes)
         self.detector = (TrackingDetector if tracking else MarkerDetector)(tags.dictionary, refine)
         """With ``tracking``, each frame is searched near the markers of the previous one first."""
         self.pose_filter = pose_filter
@@ -67,7 +84,8 @@ class PosePipeline:
         h, w = frame.image.shape[:2]
         camera = self.camera_for(w, h)
         poses = []
-        for det in self.detector.detect(frame.image, camera):
+        detections = self.detector.detect(frame.image, camera)
+        for det in detections:
             side = self.tags.side_mm(det.marker_id)
             cands = solve_marker_candidates(det.corners_px, side, camera)
             prev = self._last_rvec.get(det.marker_id)
@@ -84,7 +102,12 @@ class PosePipeline:
         if self.pose_filter is not None:
             poses = self.pose_filter(poses, frame.timestamp_s)
         poses.sort(key=lambda p: p.marker_id)
-        return FrameResult(frame, poses, (time.perf_counter() - t0) * 1000.0)
+        objects = None
+        if self.objects:
+            objects = [
+                o for o in (solve_object(obj, detections, camera) for obj in self.objects) if o is not None
+            ]
+        return FrameResult(frame, poses, (time.perf_counter() - t0) * 1000.0, objects)
 
     def run(self, frames: Iterable[Frame], max_frames: int | None = None) -> Iterator[FrameResult]:
         for n, frame in enumerate(frames):

@@ -11,6 +11,7 @@ from posedetector.commands.common import add_source_args, add_tag_args, camera_s
 from posedetector.errors import CalibrationFileError, InputError
 from posedetector.filters import PoseFilter
 from posedetector.markers import REFINEMENTS
+from posedetector.objects import load_object
 from posedetector.pipeline import PosePipeline
 from posedetector.sinks import ConsoleTable, JsonlSink
 from posedetector.sources import make_source
@@ -35,6 +36,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         choices=list(REFINEMENTS),
         default="edges",
         help="corner refinement: edges (ours, the default) or one of OpenCV's",
+    )
+    p.add_argument(
+        "--object",
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="a rigid object (GridBoard, ChArUco board or marker set, JSON; see docs/objects.md) whose fused "
+        "pose is reported under 'objects'; repeat for several",
     )
     p.add_argument(
         "--tracking",
@@ -76,7 +85,10 @@ def run(args: argparse.Namespace) -> int:
         tags = tag_settings(args, hints.dictionary, hints.marker_mm, hints.marker_sizes_mm)
         use_filter = args.jsonl is None if args.filter is None else args.filter
         tracking = not Path(args.source).is_dir() if args.tracking is None else args.tracking
-        pipeline = PosePipeline(camera, tags, args.refine, PoseFilter() if use_filter else None, tracking)
+        objects = [load_object(f) for f in args.object]
+        pipeline = PosePipeline(
+            camera, tags, args.refine, PoseFilter() if use_filter else None, tracking, objects
+        )
         sink = JsonlSink(args.jsonl) if args.jsonl else ConsoleTable(title=info.description)
         if args.jsonl and args.jsonl != "-":
             print(
