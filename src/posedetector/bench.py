@@ -11,12 +11,23 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
-from posedetector.evaluation import Method, accuracy_frames, clutter_frames, evaluate, plain_opencv
+from posedetector.camera_model import CameraModel
+from posedetector.evaluation import (
+    AccuracyStats,
+    Method,
+    accuracy_frames,
+    clutter_frames,
+    evaluate,
+    plain_opencv,
+)
 from posedetector.markers import Refinement
 from posedetector.pipeline import PosePipeline
+from posedetector.pose import solve_marker_pose
 from posedetector.settings import RESOLUTIONS, TagSettings
+from posedetector.sim.effects import Effects
 from posedetector.sources.base import Frame
 
 
@@ -86,25 +97,116 @@ def speed(
     return rows
 
 
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    width: int = 1280
+    height: int = 720
+    side_mm: float = 50.0
+    distance_mm: tuple[float, float] = (250.0, 1000.0)
+    dictionary: str = "DICT_6X6_250"
+    markers_per_frame: int = 1
+    effects: Effects | None = None
+    occlude: bool = False
+
+
+SCENARIOS = [
+    Scenario("720p"),
+    Scenario("480p", 640, 480),
+    Scenario("1080p", 1920, 1080),
+    Scenario("720p, 20 mm markers 200-600 mm", side_mm=20.0, distance_mm=(200.0, 600.0)),
+    Scenario("720p, strong blur (sigma 2 px)", effects=Effects(2.0, 0.015, 0.012, 0.3)),
+    Scenario("720p, one corner occluded", occlude=True),
+    Scenario("720p, AprilTag 36h11, 4 markers", dictionary="DICT_APRILTAG_36h11", markers_per_frame=4),
+]
+
+
+_PUPIL: dict[str, object] = {}
+
+
+def pupil_apriltags_method(camera: CameraModel, side_mm: float) -> Method | None:
+    """AprilTag 3 (pupil-apriltags, tag36h11, decimate 2) corners, posed like ours; None if not installed."""
+    try:
+        from pupil_apriltags import Detector
+    except ImportError:
+        return None
+    # One detector for the whole process: destroying pupil-apriltags detectors has crashed here.
+    det = _PUPIL.get("det")
+    if det is None:
+        det = _PUPIL["det"] = Detector(families="tag36h11", quad_decimate=2.0)
+
+    def method(image: np.ndarray) -> list[tuple[int, np.ndarray, np.ndarray]]:
+        gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        out = []
+        for d in det.detect(gray):
+            # AprilTag's corner order → OpenCV's (tl, tr, br, bl); AprilTag puts pixel centres at +0.5.
+            corners = np.asarray(d.corners, np.float64)[[1, 0, 3, 2]] - 0.5
+            rvec, tvec, _ = solve_marker_pose(corners, side_mm, camera)
+            out.append((int(d.tag_id), rvec, tvec))
+        return out
+
+    return method
+
+
+@dataclass
+class AccuracyRow:
+    scenario: str
+    method: str
+    stats: AccuracyStats
+    ms_per_frame: float
+
+
+def _timed(method: Method, frames: list) -> tuple[AccuracyStats, float]:
+    times = []
+
+    def wrapped(img: np.ndarray) -> list[tuple[int, np.ndarray, np.ndarray]]:
+        t0 = time.perf_counter()
+        out = method(img)
+        times.append((time.perf_counter() - t0) * 1000.0)
+        return out
+
+    return evaluate(wrapped, frames), statistics.median(times)
+
+
 def accuracy(
-    n_frames: int, progress: Callable[[str], None] = lambda s: None
-) -> list[tuple[str, object, int]]:
-    progress(f"rendering {n_frames} accuracy frames at 720p and 20 clutter frames")
-    frames = accuracy_frames(n_frames, 1280, 720, seed=1)
+    n_frames: int, progress: Callable[[str], None] = lambda s: None, scenarios: list[Scenario] | None = None
+) -> tuple[list[AccuracyRow], dict[str, int]]:
+    """Every scenario with every method on the same frames; and false detections on clutter per method."""
+    rows = []
+    for sc in scenarios or SCENARIOS:
+        progress(f"rendering {n_frames} frames: {sc.name}")
+        frames = accuracy_frames(
+            n_frames, sc.width, sc.height, seed=1, side_mm=sc.side_mm, distance_mm=sc.distance_mm,
+            dictionary=sc.dictionary, markers_per_frame=sc.markers_per_frame, effects=sc.effects,
+            occlude=sc.occlude,
+        )  # fmt: skip
+        cam = frames[0].camera
+        methods: list[tuple[str, Method | None]] = [
+            ("OpenCV default (no refinement)", plain_opencv(cam, sc.dictionary, sc.side_mm, "none")),
+            ("OpenCV SUBPIX", plain_opencv(cam, sc.dictionary, sc.side_mm, "subpix")),
+            ("OpenCV APRILTAG", plain_opencv(cam, sc.dictionary, sc.side_mm, "apriltag")),
+            ("posedetector", pipeline_method(PosePipeline(cam, TagSettings(sc.dictionary, sc.side_mm)))),
+        ]
+        if sc.dictionary == "DICT_APRILTAG_36h11":
+            methods.append(("AprilTag 3 (pupil-apriltags)", pupil_apriltags_method(cam, sc.side_mm)))
+        for name, method in methods:
+            if method is None:
+                progress(f"  {name}: not installed (pip install pupil-apriltags), skipped in this table")
+                continue
+            stats, ms = _timed(method, frames)
+            rows.append(AccuracyRow(sc.name, name, stats, ms))
+    progress("20 marker-free clutter frames")
     clutter = clutter_frames(20)
-    cam, d, side = frames[0].camera, frames[0].dictionary, frames[0].side_mm
-    methods: list[tuple[str, Method]] = [
-        ("OpenCV ArucoDetector, default (no refinement)", plain_opencv(cam, d, side, "none")),
-        ("OpenCV CORNER_REFINE_SUBPIX", plain_opencv(cam, d, side, "subpix")),
-        ("OpenCV CORNER_REFINE_APRILTAG", plain_opencv(cam, d, side, "apriltag")),
-        ("posedetector (default settings)", pipeline_method(PosePipeline(cam, TagSettings(d, side)))),
-    ]
-    out = []
-    for name, method in methods:
-        stats = evaluate(method, frames)
-        false = sum(len(method(img)) for img in clutter)
-        out.append((name, stats, false))
-    return out
+    cam = accuracy_frames(1, seed=2)[0].camera
+    false = {
+        "OpenCV default (no refinement)": sum(
+            len(plain_opencv(cam, "DICT_6X6_250", 50.0, "none")(c)) for c in clutter
+        ),
+        "posedetector": sum(
+            len(pipeline_method(PosePipeline(cam, TagSettings("DICT_6X6_250", 50.0)))(c)) for c in clutter
+        ),
+    }
+    return rows, false
 
 
 def format_speed(rows: list[SpeedRow]) -> str:
@@ -118,17 +220,19 @@ def format_speed(rows: list[SpeedRow]) -> str:
     return "\n".join(lines)
 
 
-def format_accuracy(rows: list[tuple[str, object, int]]) -> str:
+def format_accuracy(rows: list[AccuracyRow]) -> str:
     lines = [
-        "| method | detected | median t mm | p90 t mm | median rot deg | flips >10 deg | depth bias mm "
-        "| false on clutter |",
-        "|---|---|---|---|---|---|---|---|",
+        "| scenario | method | detected | median t mm | p90 t mm | median rot deg | flips >10 deg "
+        "| depth bias mm | ms/frame |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
-    for name, s, false in rows:
+    for r in rows:
+        s = r.stats
         lines.append(
-            f"| {name} | {s.detected}/{s.expected} | {s.median_t_mm:.2f} | {s.p90_t_mm:.2f} | "  # type: ignore[attr-defined]
-            f"{s.median_rot_deg:.3f} | {s.flips} | {s.median_depth_bias_mm:+.2f} | {false} |"
-        )  # type: ignore[attr-defined]
+            f"| {r.scenario} | {r.method} | {s.detected}/{s.expected} | {s.median_t_mm:.2f} | "
+            f"{s.p90_t_mm:.2f} | "
+            f"{s.median_rot_deg:.3f} | {s.flips} | {s.median_depth_bias_mm:+.2f} | {r.ms_per_frame:.1f} |"
+        )
     return "\n".join(lines)
 
 

@@ -79,6 +79,7 @@ def accuracy_frames(
     dictionary: str = "DICT_6X6_250",
     markers_per_frame: int = 1,
     effects: Effects | None = None,
+    occlude: bool = False,
 ) -> list[TruthFrame]:
     """Webcam-like rendered frames with known poses; every other frame has a cluttered background."""
     camera = default_camera(width, height)
@@ -90,13 +91,35 @@ def accuracy_frames(
     for k in range(n):
         cluttered = k % 2 == 1
         bg = clutter_background(width, height, rng) if cluttered else np.float32(rng.uniform(0.4, 0.7))
-        truth = {}
+        truth: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        boxes: list[np.ndarray] = []
         for marker_id in rng.choice(num_ids, size=markers_per_frame, replace=False):
-            truth[int(marker_id)] = random_marker_pose(rng, camera, side_mm, distance_mm, max_tilt_deg)
+            for _ in range(100):  # markers (with their quiet zones) must not overlap
+                rv, tv = random_marker_pose(rng, camera, side_mm, distance_mm, max_tilt_deg)
+                c = camera.project(marker_object_points(side_mm * 1.5), rv, tv)
+                box = np.array([*c.min(axis=0), *c.max(axis=0)])
+                if all(box[0] > b[2] or b[0] > box[2] or box[1] > b[3] or b[1] > box[3] for b in boxes):
+                    break
+            boxes.append(box)
+            truth[int(marker_id)] = (rv, tv)
         placements = [
             Placement(MarkerTarget(dictionary, i, side_mm), rv, tv) for i, (rv, tv) in truth.items()
         ]
         radiance = renderer.render(placements, bg)
+        if occlude:
+            # A dark blob (a finger, a screw head) over one corner of each marker.
+            for p in placements:
+                corners = camera.project(p.target.corners_mm(), p.rvec, p.tvec_mm)
+                side = float(np.linalg.norm(corners[1] - corners[0]))
+                c = corners[int(rng.integers(0, 4))]
+                cv2.circle(
+                    radiance,
+                    (int(round(c[0])), int(round(c[1]))),
+                    max(2, int(0.08 * side)),
+                    float(rng.uniform(0.1, 0.4)),
+                    -1,
+                    cv2.LINE_AA,
+                )
         img = to_uint8(
             apply_camera(radiance, effects, rng, lighting_field(width, height, effects.lighting, rng))
         )

@@ -17,6 +17,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--accuracy-frames", type=int, default=48, help="frames for the accuracy table (0 skips it)"
     )
+    what = p.add_mutually_exclusive_group()
+    what.add_argument("--accuracy", action="store_true", help="only the accuracy tables")
+    what.add_argument("--speed", action="store_true", help="only the speed tables")
     p.set_defaults(func=run)
 
 
@@ -33,20 +36,28 @@ def run(args: argparse.Namespace) -> int:
     def progress(msg: str) -> None:
         print(f"  {msg}", file=sys.stderr, flush=True)
 
-    rows = bench.speed(resolutions, args.frames, args.repeat, ["none", "subpix", "edges"], progress)
-    print("\nSpeed: median time per frame, detect + pose of every marker (3 markers per frame), one process")
-    print(bench.format_speed(rows))
-    if "720p" in resolutions:
+    if not args.accuracy:
+        rows = bench.speed(resolutions, args.frames, args.repeat, ["none", "subpix", "edges"], progress)
+        print(
+            "\nSpeed: median time per frame, detect + pose of every marker (3 markers per frame), one process"
+        )
+        print(bench.format_speed(rows))
+    if "720p" in resolutions and not args.accuracy:
         progress("tracking: rendering 90 frames of the synthetic camera at 720p")
         full, tracked, searches = bench.tracking_speed()
         print("\nTracking: synthetic camera, 3 moving markers, 720p, 90 frames, median ms/frame")
         print("| full-frame search | tracking | speed-up | whole-frame searches |\n|---|---|---|---|")
         print(f"| {full:.2f} | {tracked:.2f} | {full / tracked:.2f}x | {searches} of 90 |")
-    if args.accuracy_frames:
-        acc = bench.accuracy(args.accuracy_frames, progress)
+    if args.accuracy_frames and not args.speed:
+        acc, false = bench.accuracy(args.accuracy_frames, progress)
         print(
-            f"\nAccuracy: {args.accuracy_frames} rendered 720p frames, 50 mm marker 250-1000 mm away, "
-            "tilt up to 60 deg, blur and noise, half cluttered; 20 marker-free clutter frames"
+            f"\nAccuracy: {args.accuracy_frames} rendered frames per scenario; unless stated, "
+            "one 50 mm marker 250-1000 mm away, tilted up to 60 deg, webcam blur and noise, uneven light, "
+            "half on clutter"
         )
         print(bench.format_accuracy(acc))
+        print(
+            "\nFalse detections on 20 marker-free cluttered 720p frames: "
+            + ", ".join(f"{k}: {v}" for k, v in false.items())
+        )
     return 0
