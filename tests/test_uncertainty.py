@@ -56,3 +56,9 @@ def test_calibration_uncertainty_adds_depth_error() -> None:
     sigma = translation_sigma_mm(rvec, t, 50.0, cam, 0.01)
     assert tiny[2] < 0.5
     assert sigma[2] == pytest.approx(8.0, rel=0.3)
+
+
+def test_sigma_uses_the_intervals_posedetector_calibrate_writes() -> None:
+    rvec, t = matrix_to_rvec(FACING_CAMERA), np.array([0.0, 0.0, 800.0])
+    cam = dataclasses.replace(CAM, extra={"fx_ci95_pct": 1.959964, "fy_ci95_pct": 1.959964})  # σ = 1 %
+    assert translation_sigma_mm(rvec, t, 50.0, cam, 0.01)[2] == pytest.approx(8.0, rel=0.3)

@@ -23,15 +23,26 @@ To use a model on frames of another size, call :meth:`CameraModel.for_image_size
 
 Keys of the file that are not consumed (``distortion_model``, ``rectification_matrix``, ``calibration_time``,
 ``avg_reprojection_error``...) are kept in ``CameraModel.extra`` (matrices as ndarrays), plus
-``extra["source_format"]``: one of :data:`FORMATS`. The writers will sit beside the readers, below.
+``extra["source_format"]``: one of :data:`FORMATS`.
+
+Write side (``save_calibration``, ``save_npy_pair``): ROS camera_info YAML (the default) or OpenCV
+FileStorage, plus the original's npy pair; every file reads back exactly with ``load_calibration``.
+Writes are atomic and an existing file is kept as a dated backup (``c920.2026-12-12T071530.yaml``).
 
 Every problem raises :class:`CalibrationFileError` with one line naming the file and the problem.
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import re
+import shutil
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -41,7 +52,7 @@ import numpy as np
 from posedetector.camera_model import CameraModel
 from posedetector.errors import CalibrationFileError
 
-# Format names, stored in CameraModel.extra["source_format"] (and the writers' choices, later).
+# Format names, stored in CameraModel.extra["source_format"] (and SavedFile.format).
 ROS_YAML = "ros-yaml"
 OPENCV_YAML = "opencv-yaml"
 OPENCV_XML = "opencv-xml"
@@ -365,7 +376,241 @@ def _model(
 
 
 # --------------------------------------------------------------------------------------------- writers
-# save_calibration(model, path, fmt) goes here, writing the same key names (FORMATS picks the writer).
+
+# Writer choices: ROS camera_info YAML (the default), OpenCV FileStorage (YAML, or XML/JSON by extension).
+ROS = "ros"
+OPENCV = "opencv"
+WRITE_FORMATS = (ROS, OPENCV)
+BACKUP_TIME_FORMAT = "%Y-%m-%dT%H%M%S"
+# Keys the writers own; quality figures (``report``) may not reuse them.
+_RESERVED_KEYS = {
+    WIDTH_KEY,
+    HEIGHT_KEY,
+    NAME_KEY,
+    DIST_MODEL_KEY,
+    "rectification_matrix",
+    "projection_matrix",
+    *CAMERA_MATRIX_KEYS,
+    *DIST_KEYS,
+    *IMAGE_SIZE_KEYS,
+}
+_KEY_RE = re.compile(r"^[a-z][a-z0-9_]*$")
+_PLAIN_NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_./-]*$")
+ReportValue = int | float | str
+
+
+@dataclass(frozen=True)
+class SavedFile:
+    """A file written: where, the dated backup of the file it replaced (None if there was none), format."""
+
+    path: Path
+    backup: Path | None
+    format: str
+
+
+def save_calibration(
+    model: CameraModel,
+    path: str | os.PathLike[str],
+    fmt: str = ROS,
+    report: Mapping[str, ReportValue] | None = None,
+) -> SavedFile:
+    """Write ``model`` as ROS camera_info YAML (``fmt="ros"``) or OpenCV FileStorage (``"opencv"``).
+
+    ROS: exactly the keys ROS ``camera_calibration`` writes (image_width, image_height, camera_name,
+    camera_matrix, distortion_model, distortion_coefficients, rectification_matrix, projection_matrix),
+    numbers in full precision so the file reads back exactly; 5 coefficients are ``plumb_bob``, 8
+    ``rational_polynomial`` (4 are written as 5 with k3 = 0). OpenCV: camera_matrix and
+    distortion_coefficients as ``!!opencv-matrix`` with image_width/image_height and camera_name;
+    YAML unless ``path`` ends in .xml or .json. ``report`` adds flat quality figures (ints, floats,
+    strings) as extra keys, which ROS and OpenCV tools ignore.
+
+    The write is atomic (a temporary file, then ``os.replace``). An existing file is never lost: it is
+    kept beside the new one as ``NAME.<its modification time>.EXT`` (e.g. ``c920.2026-12-12T071530.yaml``)
+    unless it already holds the same bytes. Raises :class:`CalibrationFileError` (one line).
+    """
+    p = Path(path).expanduser()
+    extras = _check_report(report or {}, p)
+    if fmt == ROS:
+        data = _ros_yaml(model, extras, p).encode("utf-8")
+        written = ROS_YAML
+    elif fmt == OPENCV:
+        written = {".xml": OPENCV_XML, ".json": OPENCV_JSON}.get(p.suffix.lower(), OPENCV_YAML)
+        data = _opencv_text(model, extras, written).encode("utf-8")
+    else:
+        raise CalibrationFileError(
+            f"{p}: unknown calibration format {fmt!r} (use {' or '.join(WRITE_FORMATS)})"
+        )
+    return SavedFile(p, write_atomic(p, data), written)
+
+
+def save_npy_pair(model: CameraModel, folder: str | os.PathLike[str]) -> list[SavedFile]:
+    """The original system's ``calibration_matrix.npy`` (3x3) + ``distortion_coefficients.npy`` (1xN)
+    in ``folder`` (created if needed), each written atomically with a dated backup of an old one."""
+    f = Path(folder).expanduser()
+    if f.exists() and not f.is_dir():
+        raise CalibrationFileError(
+            f"{f}: is a file; --npy needs a folder for {NPY_MATRIX_FILE} + {NPY_DIST_FILE}"
+        )
+    out = []
+    for name, arr in (
+        (NPY_MATRIX_FILE, model.camera_matrix),
+        (NPY_DIST_FILE, model.dist_coeffs.reshape(1, -1)),
+    ):
+        buf = io.BytesIO()
+        np.save(buf, np.asarray(arr, np.float64), allow_pickle=False)
+        out.append(SavedFile(f / name, write_atomic(f / name, buf.getvalue()), NPY_PAIR))
+    return out
+
+
+def backup_path(path: Path) -> Path:
+    """Where :func:`write_atomic` keeps the current ``path``: its name with the file's modification time."""
+    stamp = datetime.fromtimestamp(path.stat().st_mtime).strftime(BACKUP_TIME_FORMAT)
+    stem, suffix = (path.stem, path.suffix) if path.suffix else (path.name, "")
+    cand = path.with_name(f"{stem}.{stamp}{suffix}")
+    n = 2
+    while cand.exists():
+        cand = path.with_name(f"{stem}.{stamp}-{n}{suffix}")
+        n += 1
+    return cand
+
+
+def write_atomic(path: str | os.PathLike[str], data: bytes, keep_backup: bool = True) -> Path | None:
+    """Write ``data`` to ``path`` through a temporary file and ``os.replace``, so ``path`` always holds
+    either the old or the new content. With ``keep_backup`` an existing, different file is first linked
+    (or copied) to :func:`backup_path`; returns that backup's path, else None."""
+    p = Path(path)
+    try:
+        if p.is_dir():
+            raise CalibrationFileError(f"{p}: is a folder, expected a file name")
+        p.parent.mkdir(parents=True, exist_ok=True)
+        backup = None
+        mode = 0o644  # mkstemp makes 0600; calibrations are meant to be read by other tools and users
+        if p.exists():
+            if p.read_bytes() == data:
+                return None
+            mode = p.stat().st_mode & 0o777
+            if keep_backup:
+                backup = backup_path(p)
+        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.chmod(tmp, mode)
+            if backup is not None:
+                try:
+                    os.link(p, backup)
+                except OSError:  # filesystems without hard links
+                    shutil.copy2(p, backup)
+            os.replace(tmp, p)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            raise
+        return backup
+    except OSError as e:
+        raise CalibrationFileError(f"cannot write {p}: {e.strerror or e}") from None
+
+
+def _check_report(report: Mapping[str, ReportValue], p: Path) -> dict[str, ReportValue]:
+    out: dict[str, ReportValue] = {}
+    for key, value in report.items():
+        if not _KEY_RE.match(key) or key in _RESERVED_KEYS:
+            raise CalibrationFileError(
+                f"{p}: {key!r} cannot be a quality key (lower_case, not a calibration key)"
+            )
+        if isinstance(value, bool) or not isinstance(value, int | float | str):
+            raise CalibrationFileError(
+                f"{p}: quality key {key!r} must be a number or a string, got {value!r}"
+            )
+        if isinstance(value, float) and not np.isfinite(value):
+            raise CalibrationFileError(f"{p}: quality key {key!r} is not finite")
+        out[key] = value
+    return out
+
+
+def _ros_dist(model: CameraModel, p: Path) -> tuple[str, np.ndarray]:
+    d = model.dist_coeffs
+    if d.size == 4:
+        d = np.append(d, 0.0)
+    for name, n in ROS_DIST_MODELS.items():
+        if d.size == n:
+            return name, d
+    raise CalibrationFileError(
+        f"{p}: ROS camera_info holds 5 (plumb_bob) or 8 (rational_polynomial) distortion coefficients, "
+        f"this model has {model.dist_coeffs.size}: use --format opencv"
+    )
+
+
+def _yaml_float(x: float) -> str:
+    """Shortest round-trip repr, always with a '.' before any exponent (YAML 1.1 floats, as PyYAML reads)."""
+    s = repr(float(x))
+    mant, e, exp = s.partition("e")
+    if "." not in mant:
+        mant += ".0"
+    if e and exp[0] not in "+-":
+        exp = "+" + exp
+    return mant + (f"e{exp}" if e else "")
+
+
+def _yaml_str(s: str) -> str:
+    if _PLAIN_NAME_RE.match(s) and s.lower() not in ("true", "false", "yes", "no", "null", "on", "off", "~"):
+        return s
+    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def _yaml_value(v: ReportValue) -> str:
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return _yaml_float(v)
+    return '"' + " ".join(str(v).split()).replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def _ros_yaml(model: CameraModel, extras: Mapping[str, ReportValue], p: Path) -> str:
+    dist_model, d = _ros_dist(model, p)
+    k = model.camera_matrix
+    new_k, _ = cv2.getOptimalNewCameraMatrix(k, d, model.image_size, 0.0)
+    proj = np.zeros((3, 4))
+    proj[:, :3] = new_k
+
+    def matrix(name: str, m: np.ndarray) -> str:
+        m = np.atleast_2d(m)
+        data = ", ".join(_yaml_float(v) for v in m.ravel())
+        return f"{name}:\n  rows: {m.shape[0]}\n  cols: {m.shape[1]}\n  data: [{data}]\n"
+
+    w, h = model.image_size
+    text = (
+        f"image_width: {w}\n"
+        f"image_height: {h}\n"
+        f"camera_name: {_yaml_str(model.name)}\n"
+        + matrix("camera_matrix", k)
+        + f"distortion_model: {dist_model}\n"
+        + matrix("distortion_coefficients", d.reshape(1, -1))
+        + matrix("rectification_matrix", np.eye(3))
+        + matrix("projection_matrix", proj)
+    )
+    if extras:
+        text += "# calibration quality (posedetector); ROS tools ignore these keys\n"
+        text += "".join(f"{key}: {_yaml_value(v)}\n" for key, v in extras.items())
+    return text
+
+
+def _opencv_text(model: CameraModel, extras: Mapping[str, ReportValue], fmt: str) -> str:
+    flag = {OPENCV_XML: cv2.FILE_STORAGE_FORMAT_XML, OPENCV_JSON: cv2.FILE_STORAGE_FORMAT_JSON}.get(
+        fmt, cv2.FILE_STORAGE_FORMAT_YAML
+    )
+    fs = cv2.FileStorage("calibration", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY | flag)
+    w, h = model.image_size
+    fs.write(WIDTH_KEY, w)
+    fs.write(HEIGHT_KEY, h)
+    fs.write(NAME_KEY, model.name)
+    fs.write(CAMERA_MATRIX_KEYS[0], model.camera_matrix)
+    fs.write(DIST_KEYS[0], model.dist_coeffs.reshape(1, -1))
+    for key, v in extras.items():
+        fs.write(key, v if not isinstance(v, str) else " ".join(v.split()))
+    return fs.releaseAndGetString()
 
 
 # --------------------------------------------------------------------------------------------- display

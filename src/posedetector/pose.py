@@ -147,7 +147,13 @@ def intrinsics_std(camera: CameraModel) -> np.ndarray | None:
     """Standard deviations of (fx, fy, cx, cy, distortion...) from the calibration file, if it has them."""
     raw = camera.extra.get("intrinsics_std")
     if raw is None:
-        return None
+        # Files written by `posedetector calibrate` carry 95 % intervals of fx, fy, cx, cy in %.
+        k = camera.camera_matrix
+        values = {"fx": k[0, 0], "fy": k[1, 1], "cx": k[0, 2], "cy": k[1, 2]}
+        pct = {n: camera.extra.get(f"{n}_ci95_pct") for n in values}
+        if all(v is None for v in pct.values()):
+            return None
+        raw = {n: float(p or 0.0) / 100.0 * abs(values[n]) / 1.959964 for n, p in pct.items()}
     if isinstance(raw, dict):
         n = 4 + camera.dist_coeffs.size
         return np.array([float(raw.get(k, 0.0)) for k in INTRINSIC_NAMES[:n]])

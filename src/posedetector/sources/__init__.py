@@ -14,10 +14,14 @@ __all__ = ["Frame", "FrameSource", "SceneHints", "SourceInfo", "make_source"]
 def make_source(settings: CameraSettings) -> FrameSource:
     """Build (not open) the source named by ``settings.source``.
 
-    ``synthetic`` · ``picamera2[:N]`` · a camera index ``0`` or ``/dev/videoN`` · a folder of
-    images · a video file.
+    ``synthetic`` · ``synthetic-board`` (a waving calibration board) · ``picamera2[:N]`` ·
+    a camera index ``0`` or ``/dev/videoN`` · a folder of images · a video file.
     """
     spec = settings.source.strip()
+    if spec == "synthetic-board" or spec.startswith("synthetic-board:"):
+        from posedetector.sources.synthetic_board import SyntheticBoardSource
+
+        return SyntheticBoardSource(settings)
     if spec == "synthetic" or spec.startswith("synthetic:"):
         from posedetector.sources.synthetic import SyntheticSource
 

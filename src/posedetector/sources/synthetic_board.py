@@ -1,0 +1,128 @@
+"""The synthetic waving board as a frame source: ``synthetic-board`` or ``synthetic-board:SEED``.
+
+Shows a chessboard or ChArUco board (:class:`~posedetector.sim.boards.WavingBoard`) in front of the
+synthetic camera, so ``posedetector capture`` works on a machine without a camera; ``hints`` carry
+the exact camera, and every frame's ``truth`` is a :class:`~posedetector.sim.boards.BoardTruth`.
+Frames render only when their image is first read, so a consumer that skips frames (capture's
+``--every``) does not pay for them.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+
+import numpy as np
+
+from posedetector.errors import SourceError
+from posedetector.settings import CameraSettings
+from posedetector.sim.boards import BoardTarget, WavingBoard
+from posedetector.sim.scene import default_camera
+from posedetector.sim.targets import CharucoTarget, ChessboardTarget
+from posedetector.sources.base import Frame, FrameSource, SceneHints, SourceInfo
+
+PREFIX = "synthetic-board"
+
+
+def is_board_source(spec: str) -> bool:
+    s = spec.strip()
+    return s == PREFIX or s.startswith(PREFIX + ":")
+
+
+def parse_seed(spec: str) -> int:
+    s = spec.strip()
+    if s == PREFIX:
+        return 0
+    try:
+        return int(s.split(":", 1)[1])
+    except ValueError:
+        raise SourceError(f"bad source {spec!r}: use '{PREFIX}' or '{PREFIX}:SEED'") from None
+
+
+class _LazyFrame(Frame):
+    """A :class:`Frame` whose image is rendered the first time it is read."""
+
+    def __init__(
+        self, render: Callable[[], np.ndarray], index: int, timestamp_s: float, truth: object
+    ) -> None:
+        self._render: Callable[[], np.ndarray] | None = render
+        self._image: np.ndarray | None = None
+        super().__init__(None, index, timestamp_s, None, truth)  # type: ignore[arg-type]
+
+    @property  # type: ignore[override]
+    def image(self) -> np.ndarray:
+        if self._image is None and self._render is not None:
+            self._image, self._render = self._render(), None
+        return self._image  # type: ignore[return-value]
+
+    @image.setter
+    def image(self, value: np.ndarray | None) -> None:
+        self._image = value
+
+
+class SyntheticBoardSource(FrameSource):
+    """Plays a :class:`WavingBoard` forever (``target``: the board to show, default a 9x6 chessboard).
+
+    ``--resolution`` / ``--fps`` change the mode (default 1280x720 at 30 fps); ``realtime`` paces frames.
+    """
+
+    def __init__(
+        self, settings: CameraSettings, target: BoardTarget | None = None, scene: WavingBoard | None = None
+    ) -> None:
+        self.settings = settings
+        seed = parse_seed(settings.source)
+        if scene is None:
+            w, h = (settings.width, settings.height) if settings.width and settings.height else (1280, 720)
+            scene = WavingBoard(
+                target or ChessboardTarget(9, 6, 25.0),
+                default_camera(w, h),
+                fps=settings.fps or 30.0,
+                seed=seed,
+            )
+        self.scene = scene
+        t = scene.target
+        charuco = isinstance(t, CharucoTarget)
+        self.hints = SceneHints(
+            camera_model=scene.camera,
+            dictionary=t.dictionary if charuco else None,
+            marker_mm=t.marker_mm if charuco else None,
+        )
+        kind = (
+            f"ChArUco {t.squares_x}x{t.squares_y}"
+            if isinstance(t, CharucoTarget)
+            else f"chessboard {t.cols}x{t.rows}"
+        )
+        self._info = SourceInfo(
+            f"synthetic waving {kind} (seed {seed})",
+            scene.camera.width,
+            scene.camera.height,
+            scene.fps,
+            None,
+            {"camera_name": "synthetic"},
+        )
+        self._open = False
+
+    def open(self) -> SourceInfo:
+        self._open = True
+        return self._info
+
+    @property
+    def info(self) -> SourceInfo:
+        return self._info
+
+    def frames(self) -> Iterator[Frame]:
+        if not self._open:
+            self.open()
+        start = time.monotonic()
+        index = 0
+        while self._open:
+            t = index / self.scene.fps
+            if self.settings.realtime:
+                delay = start + t - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+            yield _LazyFrame(lambda i=index: self.scene.render(i)[0], index, t, self.scene.truth(index))
+            index += 1
+
+    def close(self) -> None:
+        self._open = False
