@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/posedetector detect --source synthetic
+	$(BIN)/posedetector demo
 
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks

@@ -13,7 +13,7 @@ from posedetector.sim.renderer import Placement, Renderer
 from posedetector.sim.scene import FACING_CAMERA, default_camera
 from posedetector.sim.targets import MarkerTarget
 from posedetector.sources.base import Frame
-from posedetector.transforms import matrix_to_rvec, rot_x, rotation_angle_deg, rvec_to_matrix
+from posedetector.transforms import matrix_to_rvec, rot_x, rot_z, rotation_angle_deg, rvec_to_matrix
 
 CAM = default_camera(1280, 720)
 EFFECTS = Effects(0.9, 0.015, 0.012, 0.0, False)
@@ -53,6 +53,19 @@ def test_moving_marker_lag_is_under_one_frame() -> None:
     lag = [t[0] - pipe.process(f).markers[0].tvec_mm[0] for f, t in zip(_stream(truth), truth, strict=True)]
     steady = np.median(lag[10:])
     assert 0 <= steady < speed / 30  # behind, by less than one frame's motion
+
+
+def test_rotating_marker_lag_is_under_one_frame() -> None:
+    renderer = Renderer(CAM, 2)
+    target = MarkerTarget("DICT_6X6_250", 3, 50.0)
+    pipe = PosePipeline(CAM, TagSettings("DICT_6X6_250", 50.0), pose_filter=PoseFilter())
+    lag = []
+    for k in range(40):
+        r = rot_z(30.0 * k / 30) @ R  # 30°/s about the optical axis
+        radiance = renderer.render([Placement(target, matrix_to_rvec(r), np.array([30.0, 20.0, 600.0]))], 0.6)
+        frame = Frame(to_uint8(apply_camera(radiance, EFFECTS, np.random.default_rng(k))), k, k / 30)
+        lag.append(rotation_angle_deg(rvec_to_matrix(pipe.process(frame).markers[0].rvec), r))
+    assert np.median(lag[10:]) < 1.0  # one frame's rotation at 30°/s
 
 
 def test_one_euro_on_a_step_and_restart() -> None:

@@ -69,14 +69,14 @@ def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class FilterSettings:
-    """Defaults tuned on rendered 30 fps streams: ≥ 3x less jitter at rest, < 1 frame of lag at 0.2 m/s."""
+    """Tuned on rendered 30 fps streams: ≥ 3x less jitter at rest, < 1 frame of lag at 0.2 m/s or 30°/s."""
 
     min_cutoff_hz: float = 0.7
     beta_per_mm_s: float = 0.05
     """Cut-off increase (Hz) per mm/s of marker speed."""
     rot_min_cutoff_hz: float = 0.7
-    rot_beta: float = 2.0
-    """Cut-off increase (Hz) per unit/s of quaternion change (~ 2 rad/s)."""
+    rot_beta: float = 30.0
+    """Cut-off increase (Hz) per unit/s of quaternion change (1 unit/s ≈ 115°/s): 0.4° of lag at 30°/s."""
     forget_after_s: float = 0.5
     """A marker unseen this long starts afresh."""
 

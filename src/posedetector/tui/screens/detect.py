@@ -20,6 +20,7 @@ from posedetector.camera_model import CameraModel
 from posedetector.config import Settings
 from posedetector.draw import annotate
 from posedetector.errors import CalibrationFileError, PoseDetectorError
+from posedetector.filters import PoseFilter
 from posedetector.pipeline import FrameResult, PosePipeline
 from posedetector.settings import CameraSettings, TagSettings
 from posedetector.sources.base import Frame, FrameSource, SourceInfo
@@ -31,8 +32,10 @@ from posedetector.tui.state import calibration_status, is_synthetic, tag_label
 from posedetector.tui.widgets.path_picker import PathPicker
 from posedetector.tui.widgets.preview import BGR, Overlay, Preview
 
-COLUMNS = ("id", "x mm", "y mm", "z mm", "roll °", "pitch °", "yaw °", "err px")
-COLUMN_KEYS = ("id", "x", "y", "z", "roll", "pitch", "yaw", "err")
+COLUMNS = ("id", "x mm", "y mm", "z mm", "roll °", "pitch °", "yaw °", "err px", "± mm")
+COLUMN_KEYS = ("id", "x", "y", "z", "roll", "pitch", "yaw", "err", "sigma")
+GOAL_MM = 1.0
+"""The product's accuracy goal: a position whose predicted σ is under it shows green."""
 TABLE_PERIOD_S = 0.125
 
 HELP = """\
@@ -45,6 +48,11 @@ HELP = """\
   original system showed. The angles are always those of the JSON stream (camera in marker).
 - `r` starts and stops **recording**: every frame's poses go to a JSON-lines file (the `detect --jsonl`
   format) and a CSV file, in the recordings folder; the paths are shown.
+- **± mm** is the live accuracy estimate: the predicted standard deviation of the position (from
+  the corner noise the edge fit measured and the calibration's uncertainty), green within the
+  1 mm goal, yellow outside it.
+- Poses are smoothed with a One Euro filter (less jitter when still, little lag when moving) and
+  each marker is searched near where it was, the whole frame twice a second.
 - `p` pauses the picture and the table (recording goes on).
 
 It needs a calibrated camera. Without one it says so and offers the synthetic camera, a calibration
@@ -235,7 +243,8 @@ class DetectScreen(LiveScreen):
     def make_processor(self, source: FrameSource, info: SourceInfo) -> tuple[DetectProcessor, str]:
         assert self._settings is not None and self.camera is not None
         model, tags, detail = camera_and_tags(self._settings, self.camera, source, info)
-        self.processor = DetectProcessor(PosePipeline(model, tags), self.recording)
+        pipeline = PosePipeline(model, tags, pose_filter=PoseFilter(), tracking=True)
+        self.processor = DetectProcessor(pipeline, self.recording)
         return self.processor, detail
 
     # ------------------------------------------------------------------ UI side
@@ -281,10 +290,16 @@ class DetectScreen(LiveScreen):
         x, y, z = m.cam2marker_mm if self.camera_in_marker else m.tvec_mm
         roll, pitch, yaw = m.euler_deg
         err = m.reprojection_error_px
+        if m.sigma_mm is None:
+            sigma = Text("-", justify="right")
+        else:
+            s = float(np.linalg.norm(m.sigma_mm))
+            sigma = Text(f"{s:.2f}", "green" if s < GOAL_MM else "yellow", justify="right")
         return [
             Text(str(m.marker_id), "bold"),
             *(Text(f"{v:.1f}", justify="right") for v in (x, y, z, roll, pitch, yaw)),
             Text(f"{err:.2f}", "green" if err < 1.0 else "yellow", justify="right"),
+            sigma,
         ]
 
     def _update_table(self, result: FrameResult) -> None:
