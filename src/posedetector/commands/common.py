@@ -5,7 +5,11 @@ from __future__ import annotations
 import argparse
 
 from posedetector import dictionaries
+from posedetector.calibration_io import load_calibration
+from posedetector.camera_model import CameraModel
+from posedetector.errors import CalibrationFileError
 from posedetector.settings import CameraSettings, TagSettings
+from posedetector.sources.base import FrameSource
 
 
 def add_source_args(p: argparse.ArgumentParser) -> None:
@@ -67,3 +71,16 @@ def tag_settings(
         i, mm = TagSettings.parse_marker_size(text)
         sizes[i] = mm
     return TagSettings(dictionary, marker_mm, sizes)
+
+
+def camera_model(calib: str | None, source: FrameSource) -> CameraModel:
+    """The camera model from ``--calib``, else the one the source knows (the synthetic camera's)."""
+    info = source.info
+    if calib:
+        return load_calibration(calib, image_size=(info.width, info.height))
+    if source.hints.camera_model is not None:
+        return source.hints.camera_model
+    raise CalibrationFileError(
+        f"no calibration for {info.description}: give --calib FILE (make one with 'posedetector "
+        "calibrate'), or try --source synthetic"
+    )

@@ -6,9 +6,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from posedetector.calibration_io import load_calibration
-from posedetector.commands.common import add_source_args, add_tag_args, camera_settings, tag_settings
-from posedetector.errors import CalibrationFileError, InputError
+from posedetector.commands.common import (
+    add_source_args,
+    add_tag_args,
+    camera_model,
+    camera_settings,
+    tag_settings,
+)
+from posedetector.errors import InputError
 from posedetector.filters import PoseFilter
 from posedetector.markers import REFINEMENTS
 from posedetector.objects import load_object
@@ -73,15 +78,7 @@ def run(args: argparse.Namespace) -> int:
     with source:
         info = source.info
         hints = source.hints
-        if args.calib:
-            camera = load_calibration(args.calib, image_size=(info.width, info.height))
-        elif hints.camera_model is not None:
-            camera = hints.camera_model
-        else:
-            raise CalibrationFileError(
-                f"no calibration for {info.description}: give --calib FILE (make one with 'posedetector "
-                "calibrate'), or try --source synthetic"
-            )
+        camera = camera_model(args.calib, source)
         tags = tag_settings(args, hints.dictionary, hints.marker_mm, hints.marker_sizes_mm)
         use_filter = args.jsonl is None if args.filter is None else args.filter
         tracking = not Path(args.source).is_dir() if args.tracking is None else args.tracking

@@ -6,9 +6,14 @@ import argparse
 import sys
 from typing import TextIO
 
-from posedetector.calibration_io import load_calibration
-from posedetector.commands.common import add_source_args, add_tag_args, camera_settings, tag_settings
-from posedetector.errors import CalibrationFileError, InputError
+from posedetector.commands.common import (
+    add_source_args,
+    add_tag_args,
+    camera_model,
+    camera_settings,
+    tag_settings,
+)
+from posedetector.errors import InputError
 from posedetector.follow import FollowLoop, FollowStep, safe_stop
 from posedetector.markers import REFINEMENTS
 from posedetector.pantilt import PROTOCOLS, make_driver
@@ -260,14 +265,7 @@ def _make_source(args: argparse.Namespace, driver: PanTilt) -> FrameSource:
 
 
 def _pipeline(args: argparse.Namespace, source: FrameSource) -> PosePipeline:
-    info, hints = source.info, source.hints
-    if args.calib:
-        camera = load_calibration(args.calib, image_size=(info.width, info.height))
-    elif hints.camera_model is not None:
-        camera = hints.camera_model
-    else:
-        raise CalibrationFileError(
-            f"no calibration for {info.description}: give --calib FILE, or try --source synthetic"
-        )
+    hints = source.hints
+    camera = camera_model(args.calib, source)
     tags = tag_settings(args, hints.dictionary, hints.marker_mm, hints.marker_sizes_mm)
     return PosePipeline(camera, tags, args.refine)

@@ -33,7 +33,7 @@ from posedetector.sim.effects import Effects, apply_camera, lighting_field, to_u
 from posedetector.sim.renderer import Placement, Renderer
 from posedetector.sim.scene import FACING_CAMERA
 from posedetector.sim.targets import MarkerTarget
-from posedetector.sources.base import Frame, FrameSource, SceneHints, SourceInfo
+from posedetector.sources.base import Frame, RenderedSource, SceneHints, SourceInfo
 from posedetector.transforms import matrix_to_rvec, rot_x, rot_y, rvec_to_matrix
 
 
@@ -221,7 +221,7 @@ class PanTiltScene:
         return SceneHints(self.camera, self.dictionary, self.side_mm, {self.marker_id: self.side_mm})
 
 
-class PanTiltCameraSource(FrameSource):
+class PanTiltCameraSource(RenderedSource):
     """The synthetic camera riding the pan-tilt: every frame is rendered from the read-back angles.
 
     ``read_pulses()`` returns the driver's read-back in deg (None for an axis with pulses off).
@@ -259,17 +259,6 @@ class PanTiltCameraSource(FrameSource):
     @property
     def simulated_time(self) -> bool:
         return self.clock is not None
-
-    def open(self) -> SourceInfo:
-        self._open = True
-        return self._info
-
-    @property
-    def info(self) -> SourceInfo:
-        return self._info
-
-    def close(self) -> None:
-        self._open = False
 
     def frames(self) -> Iterator[Frame]:
         if not self._open:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import abc
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
@@ -82,3 +83,36 @@ class FrameSource(abc.ABC):
 
     def __iter__(self) -> Iterator[Frame]:
         return self.frames()
+
+
+class RenderedSource(FrameSource):
+    """Base of the synthetic sources: nothing to open or release; frames paced at their fps if asked."""
+
+    _info: SourceInfo
+    _open: bool = False
+
+    def open(self) -> SourceInfo:
+        self._open = True
+        return self._info
+
+    @property
+    def info(self) -> SourceInfo:
+        return self._info
+
+    def close(self) -> None:
+        self._open = False
+
+    def _paced(self, fps: float, realtime: bool) -> Iterator[tuple[int, float]]:
+        """(index, t s) of frames 0, 1, … while open; with ``realtime``, each when it is due."""
+        if not self._open:
+            self.open()
+        start = time.monotonic()
+        index = 0
+        while self._open:
+            t = index / fps
+            if realtime:
+                delay = start + t - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+            yield index, t
+            index += 1

@@ -2,16 +2,15 @@
 
 from __future__ import annotations
 
-import time
 from collections.abc import Iterator
 
 from posedetector.errors import SourceError
 from posedetector.settings import CameraSettings
 from posedetector.sim.scene import MarkerScene, default_scene
-from posedetector.sources.base import Frame, FrameSource, SceneHints, SourceInfo
+from posedetector.sources.base import Frame, RenderedSource, SceneHints, SourceInfo
 
 
-class SyntheticSource(FrameSource):
+class SyntheticSource(RenderedSource):
     """Plays :func:`~posedetector.sim.scene.default_scene` (or a given scene) forever.
 
     ``synthetic`` or ``synthetic:SEED``; ``--width/--height/--fps`` change the mode. With
@@ -36,30 +35,8 @@ class SyntheticSource(FrameSource):
         self._info = SourceInfo(
             f"synthetic camera (seed {seed})", scene.camera.width, scene.camera.height, scene.fps, None
         )
-        self._open = False
-
-    def open(self) -> SourceInfo:
-        self._open = True
-        return self._info
-
-    @property
-    def info(self) -> SourceInfo:
-        return self._info
 
     def frames(self) -> Iterator[Frame]:
-        if not self._open:
-            self.open()
-        start = time.monotonic()
-        index = 0
-        while self._open:
+        for index, t in self._paced(self.scene.fps, bool(self.settings.realtime)):
             image, truth = self.scene.render(index)
-            t = index / self.scene.fps
-            if self.settings.realtime:
-                delay = start + t - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
             yield Frame(image, index, t, truth=truth)
-            index += 1
-
-    def close(self) -> None:
-        self._open = False

@@ -9,7 +9,6 @@ Frames render only when their image is first read, so a consumer that skips fram
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Iterator
 
 import numpy as np
@@ -19,7 +18,7 @@ from posedetector.settings import CameraSettings
 from posedetector.sim.boards import BoardTarget, WavingBoard
 from posedetector.sim.scene import default_camera
 from posedetector.sim.targets import CharucoTarget, ChessboardTarget
-from posedetector.sources.base import Frame, FrameSource, SceneHints, SourceInfo
+from posedetector.sources.base import Frame, RenderedSource, SceneHints, SourceInfo
 
 PREFIX = "synthetic-board"
 
@@ -60,7 +59,7 @@ class _LazyFrame(Frame):
         self._image = value
 
 
-class SyntheticBoardSource(FrameSource):
+class SyntheticBoardSource(RenderedSource):
     """Plays a :class:`WavingBoard` forever (``target``: the board to show, default a 9x6 chessboard).
 
     ``--resolution`` / ``--fps`` change the mode (default 1280x720 at 30 fps); ``realtime`` paces frames.
@@ -100,29 +99,7 @@ class SyntheticBoardSource(FrameSource):
             None,
             {"camera_name": "synthetic"},
         )
-        self._open = False
-
-    def open(self) -> SourceInfo:
-        self._open = True
-        return self._info
-
-    @property
-    def info(self) -> SourceInfo:
-        return self._info
 
     def frames(self) -> Iterator[Frame]:
-        if not self._open:
-            self.open()
-        start = time.monotonic()
-        index = 0
-        while self._open:
-            t = index / self.scene.fps
-            if self.settings.realtime:
-                delay = start + t - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
+        for index, t in self._paced(self.scene.fps, bool(self.settings.realtime)):
             yield _LazyFrame(lambda i=index: self.scene.render(i)[0], index, t, self.scene.truth(index))
-            index += 1
-
-    def close(self) -> None:
-        self._open = False
