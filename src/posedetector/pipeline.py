@@ -45,6 +45,8 @@ class PosePipeline:
 
     AMBIGUOUS = 0.6
     """Above this error ratio the two IPPE poses are too close to call from one frame."""
+    REFERENCE_S = 1.0
+    """How long an unambiguous pose stays the reference for a marker's ambiguous views, s."""
 
     def __init__(
         self,
@@ -72,6 +74,8 @@ class PosePipeline:
         self.pose_filter = pose_filter
         """Temporal filter for streams (``None``: every frame on its own)."""
         self._last_rvec: dict[int, np.ndarray] = {}
+        self._confident: dict[int, tuple[float, np.ndarray]] = {}
+        """Per marker, the time and rotation of its last unambiguous pose."""
         """Each marker's rotation in the previous frame: in a stream, ambiguous views keep to it."""
 
     def camera_for(self, width: int, height: int) -> CameraModel:
@@ -88,7 +92,13 @@ class PosePipeline:
         for det in detections:
             side = self.tags.side_mm(det.marker_id)
             cands = solve_marker_candidates(det.corners_px, side, camera)
-            prev = self._last_rvec.get(det.marker_id)
+            # Ambiguous: keep to the marker's last unambiguous rotation (if recent), else its last one;
+            # an unlucky pick then cannot carry over from one ambiguous frame to the next.
+            confident = self._confident.get(det.marker_id)
+            recent = confident is not None and 0 <= frame.timestamp_s - confident[0] <= self.REFERENCE_S
+            prev = confident[1] if recent else self._last_rvec.get(det.marker_id)  # type: ignore[index]
+            if cands.ambiguity <= self.AMBIGUOUS:
+                self._confident[det.marker_id] = (frame.timestamp_s, cands.solutions[0][0])
             if prev is not None and cands.ambiguity > self.AMBIGUOUS:
                 rvec, tvec, err = cands.closest_to(prev)
             else:

@@ -101,16 +101,16 @@ def solve_marker_candidates(corners_px: np.ndarray, side_mm: float, camera: Came
     """Both ``SOLVEPNP_IPPE_SQUARE`` solutions (marker2cam) for one marker's corners, best first."""
     obj = marker_object_points(side_mm)
     img = np.asarray(corners_px, dtype=np.float64).reshape(4, 1, 2)
-    n, rvecs, tvecs, _errs = cv2.solvePnPGeneric(
+    n, rvecs, tvecs, errs = cv2.solvePnPGeneric(
         obj, img, camera.camera_matrix, camera.dist_coeffs, flags=cv2.SOLVEPNP_IPPE_SQUARE
     )
     if not n:
         raise ValueError("solvePnP failed")
-    out = []
-    for rvec, tvec in zip(rvecs, tvecs, strict=True):
-        proj, _ = cv2.projectPoints(obj, rvec, tvec, camera.camera_matrix, camera.dist_coeffs)
-        err = float(np.sqrt(np.mean(np.sum((proj.reshape(4, 2) - img.reshape(4, 2)) ** 2, axis=1))))
-        out.append((rvec.ravel(), tvec.ravel(), err))
+    # OpenCV's error is RMS per coordinate; ours is RMS per corner (distance), √2 larger.
+    out = [
+        (rvec.ravel(), tvec.ravel(), float(e) * np.sqrt(2.0))
+        for rvec, tvec, e in zip(rvecs, tvecs, np.ravel(errs), strict=True)
+    ]
     out.sort(key=lambda s: s[2])
     return PoseCandidates(out)
 
