@@ -113,6 +113,7 @@ def test_marker_set_and_charuco_definitions(tmp_path: Path) -> None:
         ('{"type": "blob", "dictionary": "DICT_6X6_250"}', "unknown type"),
         ('{"dictionary": "DICT_4X4_50", "markers": [{"id": 99, "side_mm": 5}]}', "0..49"),
         ('{"dictionary": "NOPE", "markers": []}', "unknown dictionary"),
+        ("[1, 2]", "expected a JSON object"),
     ],
 )
 def test_bad_object_files(tmp_path: Path, content: str, expected: str) -> None:

@@ -343,7 +343,7 @@ def test_failed_write_leaves_no_temp_file(tmp_path: Path, monkeypatch: pytest.Mo
         raise OSError("disk full")
 
     monkeypatch.setattr(tags.os, "replace", boom)
-    with pytest.raises(OSError, match="disk full"):
+    with pytest.raises(InputError, match="cannot write .*m.png: disk full"):  # a message, not a traceback
         tags.write_png(target, "DICT_4X4_50", 1)
     assert target.read_bytes() == b"old"
     assert [p.name for p in tmp_path.iterdir()] == ["m.png"]
@@ -420,3 +420,10 @@ def test_cli_errors_are_one_line(run_cli, tmp_path: Path, argv: list[str], expec
     assert expected in err
     assert "Traceback" not in err and out == ""
     assert not out_dir.exists()
+
+
+def test_cli_out_that_is_a_file_is_one_line(run_cli, tmp_path: Path) -> None:
+    blocker = tmp_path / "afile"
+    blocker.write_text("x")
+    rc, _, err = run_cli("--dict", "DICT_4X4_50", "--id", "1", "--out", str(blocker / "sub"))
+    assert rc != 0 and err.count("\n") == 1 and "cannot create --out" in err and "Traceback" not in err

@@ -128,6 +128,8 @@ def load_object(path: str | Path) -> RigidObject:
         raise InputError(f"object file {p} not found") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise InputError(f"object file {p}: not valid JSON ({e})") from None
+    if not isinstance(spec, dict):
+        raise InputError(f"object file {p}: expected a JSON object {{...}}, got {type(spec).__name__}")
     try:
         kind = spec.get("type", "markers")
         dictionary = dictionaries.info(spec["dictionary"]).name

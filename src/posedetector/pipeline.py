@@ -74,9 +74,9 @@ class PosePipeline:
         self.pose_filter = pose_filter
         """Temporal filter for streams (``None``: every frame on its own)."""
         self._last_rvec: dict[int, np.ndarray] = {}
+        """Each marker's rotation in the previous frame: in a stream, ambiguous views keep to it."""
         self._confident: dict[int, tuple[float, np.ndarray]] = {}
         """Per marker, the time and rotation of its last unambiguous pose."""
-        """Each marker's rotation in the previous frame: in a stream, ambiguous views keep to it."""
 
     def camera_for(self, width: int, height: int) -> CameraModel:
         if self.camera.image_size != (width, height):
@@ -120,10 +120,12 @@ class PosePipeline:
         return FrameResult(frame, poses, (time.perf_counter() - t0) * 1000.0, objects)
 
     def run(self, frames: Iterable[Frame], max_frames: int | None = None) -> Iterator[FrameResult]:
-        for n, frame in enumerate(frames):
-            if max_frames is not None and n >= max_frames:
-                return
+        if max_frames is not None and max_frames < 1:
+            return
+        for n, frame in enumerate(frames, start=1):
             yield self.process(frame)
+            if max_frames is not None and n >= max_frames:
+                return  # before pulling (reading, rendering) one frame too many
 
 
 Sink = Callable[[FrameResult], None]

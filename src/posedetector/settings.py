@@ -35,9 +35,9 @@ class CameraSettings:
         for name in ("width", "height"):
             v = getattr(self, name)
             if v is not None and not 16 <= v <= 16384:
-                raise InputError(f"--{name} {v} is out of range (16..16384 px)")
+                raise InputError(f"--resolution: {name} {v} px is out of range (16..16384)")
         if (self.width is None) != (self.height is None):
-            raise InputError("give both --width and --height, or neither")
+            raise InputError("--resolution needs both a width and a height (WIDTHxHEIGHT)")
         if self.fps is not None and not 0 < self.fps <= 1000:
             raise InputError(f"--fps {self.fps:g} is out of range (0..1000]")
         if self.fourcc is not None and len(self.fourcc) != 4:

@@ -103,6 +103,9 @@ def _atomic_write(path: Path, data: bytes) -> Path:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise InputError(f"cannot write {path}: {e.strerror or e}") from None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
@@ -478,7 +481,10 @@ def generate(
     if fmts & {"svg", "pdf"}:
         layout_sheet(d.name, ids, marker_mm, paper)  # raises if the marker does not fit the paper
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"cannot create --out {out}: {e.strerror or e}") from None
     written: list[Path] = []
     if "png" in fmts:
         written += [write_png(out / f"{d.name}_id{i}.png", d.name, i, size_px) for i in ids]

@@ -62,9 +62,3 @@ def rotation_angle_deg(r_a: np.ndarray, r_b: np.ndarray) -> float:
     """Angle in degrees of the rotation taking ``r_a`` to ``r_b``."""
     c = (np.trace(r_a.T @ r_b) - 1.0) / 2.0
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
-
-
-def invert_pose(rvec: np.ndarray, tvec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Invert (rvec, tvec) of A2B into B2A."""
-    r = rvec_to_matrix(rvec)
-    return matrix_to_rvec(r.T), -r.T @ np.asarray(tvec, dtype=np.float64).ravel()

@@ -65,11 +65,15 @@ def pattern_spec(args: argparse.Namespace, fallback: dict[str, Any] | None = Non
     if missing:
         counted = "INNER corners" if kind == CHESSBOARD else "squares"
         raise InputError(f"give {', '.join(missing)} for the {kind} ({kind} --cols/--rows count {counted})")
+    try:
+        cols, rows, square = int(values["cols"]), int(values["rows"]), float(values["square_mm"])
+    except (TypeError, ValueError):
+        raise InputError(f"bad board size in capture.json or flags: {values}") from None
     return PatternSpec(
         kind,
-        int(values["cols"]),
-        int(values["rows"]),
-        float(values["square_mm"]),
+        cols,
+        rows,
+        square,
         args.marker_mm if args.marker_mm is not None else fb.get("marker_mm"),
         args.dictionary or fb.get("dictionary") or "DICT_6X6_250",
         bool(args.legacy) if args.legacy is not None else bool(fb.get("legacy", False)),
@@ -174,8 +178,11 @@ def _check_outputs(out: Path, npy: Path | None, report: Path | None) -> None:
 
 def run(args: argparse.Namespace) -> int:
     folder = Path(args.images).expanduser()
-    meta = read_capture_meta(folder) if folder.is_dir() else None
-    spec = pattern_spec(args, (meta or {}).get("pattern"))
+    if not folder.is_dir():
+        raise InputError(f"--images {folder} does not exist or is not a folder")
+    meta = read_capture_meta(folder)
+    pattern = (meta or {}).get("pattern")
+    spec = pattern_spec(args, pattern if isinstance(pattern, dict) else None)
     options = ModelOptions(
         args.model, args.fix_k3, args.zero_tangent, args.fix_aspect, args.fix_principal_point
     )

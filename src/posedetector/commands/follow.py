@@ -23,7 +23,6 @@ from posedetector.pantilt.controller import ControllerConfig, FollowController
 from posedetector.pantilt.errors import PanTiltConfigError, PanTiltError
 from posedetector.pantilt.sim import SimClock
 from posedetector.pipeline import PosePipeline
-from posedetector.settings import CameraSettings
 from posedetector.sim.pantilt_scene import PanTiltCameraSource, PanTiltScene, follow_camera
 from posedetector.sinks import JsonlSink
 from posedetector.sources import FrameSource, make_source
@@ -69,8 +68,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--tilt-us", metavar="MIN,CENTRE,MAX", help="tilt pulses at -90,0,+90 deg")
     g.add_argument("--pan-invert", action="store_true", help="the pan servo turns the other way")
     g.add_argument("--tilt-invert", action="store_true", help="the tilt servo turns the other way")
-    g.add_argument("--pan-limits", metavar="MIN,MAX", help="pan soft limits in deg (default -90,90)")
-    g.add_argument("--tilt-limits", metavar="MIN,MAX", help="tilt soft limits in deg (default -90,90)")
+    g.add_argument(
+        "--pan-limits",
+        metavar="MIN,MAX",
+        help="pan soft limits in deg, e.g. --pan-limits=-60,60 (default -90,90)",
+    )
+    g.add_argument(
+        "--tilt-limits",
+        metavar="MIN,MAX",
+        help="tilt soft limits in deg, e.g. --tilt-limits=-45,45 (default -90,90)",
+    )
     c = p.add_argument_group("control")
     c.add_argument(
         "--target-x", type=float, default=0.0, metavar="MM", help="marker offset right of the axis"
@@ -154,7 +161,7 @@ class FollowConsole:
 def run(args: argparse.Namespace) -> int:
     if args.max_frames is not None and args.max_frames < 1:
         raise InputError(f"--max-frames {args.max_frames} must be at least 1")
-    synthetic = args.source.strip().startswith("synthetic")
+    synthetic = _is_synthetic(args.source)
     url = args.pantilt or ("sim://maestro" if synthetic else None)
     if url is None:
         raise PanTiltConfigError("give --pantilt PORT (e.g. /dev/ttyACM0) and --protocol maestro|line")
@@ -214,6 +221,12 @@ def run(args: argparse.Namespace) -> int:
                     sink(step)
             except KeyboardInterrupt:
                 stopped = True
+            except PanTiltError:
+                raise  # handled below: the link itself may be gone
+            except Exception:
+                # Camera gone, reader gone, anything else: the servos still get --on-exit.
+                loop.stop(args.on_exit)
+                raise
             finally:
                 sink.close()
             done = loop.stop(args.on_exit)
@@ -238,12 +251,17 @@ def _safe_after_fault(driver: PanTilt, error: PanTiltError) -> str:
     return safe_stop(driver, "relax", 0.0)
 
 
+def _is_synthetic(source: str) -> bool:
+    """The synthetic marker camera (rides the pan-tilt); ``synthetic-board`` is not it."""
+    spec = source.strip()
+    return spec == "synthetic" or spec.startswith("synthetic:")
+
+
 def _make_source(args: argparse.Namespace, driver: PanTilt) -> FrameSource:
-    if not args.source.strip().startswith("synthetic"):
-        return make_source(camera_settings(args, realtime_default=args.jsonl is None))
-    width, height = 640, 480
-    if args.resolution:
-        width, height = CameraSettings.parse_resolution(args.resolution)
+    settings = camera_settings(args, realtime_default=args.jsonl is None)  # validates the mode flags
+    if not _is_synthetic(args.source):
+        return make_source(settings)
+    width, height = (settings.width, settings.height) if settings.width else (640, 480)
     seed = 0
     if ":" in args.source:
         try:
@@ -252,7 +270,7 @@ def _make_source(args: argparse.Namespace, driver: PanTilt) -> FrameSource:
             raise InputError(
                 f"bad synthetic source {args.source!r}: use 'synthetic' or 'synthetic:SEED'"
             ) from None
-    scene = PanTiltScene(follow_camera(width, height), fps=args.fps or 30.0, seed=seed)
+    scene = PanTiltScene(follow_camera(width, height), fps=settings.fps or 30.0, seed=seed)
     sim = driver.simulator
     clock = None
     if sim is not None:

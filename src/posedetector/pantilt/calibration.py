@@ -113,7 +113,9 @@ class AxisCalibration:
         try:
             a, b = (float(x) for x in text.split(","))
         except ValueError:
-            raise PanTiltConfigError(f"bad {what} {text!r}: expected MIN,MAX in deg, like -60,60") from None
+            raise PanTiltConfigError(
+                f"bad {what} {text!r}: expected MIN,MAX in deg, like --pan-limits=-60,60"
+            ) from None
         return a, b
 
 

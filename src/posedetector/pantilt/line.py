@@ -109,6 +109,13 @@ class LinePanTilt(PanTilt):
         self, *args: object, banner_wait_s: float = 2.5, hello_wait_s: float = 1.0, **kwargs: object
     ):
         super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+        for name, axis in (("pan", self.pan), ("tilt", self.tilt)):
+            lo, hi = axis.pulse_range_us
+            if lo < PULSE_RANGE_US[0] or hi > PULSE_RANGE_US[1]:
+                raise PanTiltConfigError(
+                    f"{name} pulses reach {lo:.0f}..{hi:.0f} µs, but the line protocol carries "
+                    f"{PULSE_RANGE_US[0]}..{PULSE_RANGE_US[1]} µs: narrow --{name}-us or --{name}-limits"
+                )
         self.banner_wait_s = banner_wait_s
         self.hello_wait_s = hello_wait_s
         self.banner: Banner | None = None

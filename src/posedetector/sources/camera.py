@@ -106,7 +106,7 @@ class CameraSource(FrameSource):
         if not ok or image is None:
             raise SourceError(
                 f"camera {self.device} opened but delivered no frame: is it used by another program? "
-                "Otherwise try another mode (--fourcc YUYV, a smaller --width/--height) or "
+                "Otherwise try another mode (--fourcc YUYV, a smaller --resolution) or "
                 f"{_LIST_HINT}"
             )
         self._first, self._first_ts = image, self._timestamp(cap)

@@ -13,7 +13,7 @@ from posedetector.sources.base import Frame, RenderedSource, SceneHints, SourceI
 class SyntheticSource(RenderedSource):
     """Plays :func:`~posedetector.sim.scene.default_scene` (or a given scene) forever.
 
-    ``synthetic`` or ``synthetic:SEED``; ``--width/--height/--fps`` change the mode. With
+    ``synthetic`` or ``synthetic:SEED``; ``--resolution``/``--fps`` change the mode. With
     ``realtime`` the frames are paced at the scene's fps, as a camera would deliver them.
     """
 
