@@ -308,7 +308,7 @@ def test_escape_goes_back_and_q_quits_but_is_typed_in_a_box(settings_path: Path)
             await pilot.press("escape")
             assert isinstance(app.screen, HomeScreen)
             await pilot.press("5")
-            assert "coming in the next pass" in screen_text(app)
+            assert "Keep the marker at" in screen_text(app)
             await pilot.press("q")
         assert app.return_code == 0
 

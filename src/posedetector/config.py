@@ -87,6 +87,8 @@ class BoardSettings:
     """ChArUco only: side of the markers inside the white squares."""
     dictionary: str = "DICT_5X5_100"
     """ChArUco only: the markers' dictionary."""
+    legacy: bool = False
+    """ChArUco only: the layout of boards made with OpenCV < 4.6 (and many online generators)."""
 
     def __post_init__(self) -> None:
         if self.kind not in typing.get_args(BoardKind):
