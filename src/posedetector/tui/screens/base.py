@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import time
+from pathlib import Path
 from typing import TYPE_CHECKING, ClassVar
 
 from textual import on, work
@@ -253,3 +254,43 @@ class LiveScreen(BaseScreen):
         self.streaming = False
         self.refresh_bindings()
         self.stream_closed(message)
+
+
+class CalibrationChoices:
+    """What Detect and Follow offer when the camera has no calibration: the synthetic camera, a
+    file picked in the terminal, or the Calibrate screen. Mixed into a :class:`LiveScreen`."""
+
+    def use_synthetic_camera(self: LiveScreen) -> None:  # type: ignore[misc]
+        cam = self.pd_app.settings.camera
+        self.begin(CameraSettings("synthetic", cam.width or 640, cam.height or 480, cam.fps or 30.0))
+
+    def go_calibrate(self: LiveScreen) -> None:  # type: ignore[misc]
+        self.pd_app.open_screen("calibrate", replace=True)
+
+    def pick_calibration_file(self: LiveScreen) -> None:  # type: ignore[misc]
+        from posedetector.tui.widgets.path_picker import PathPicker
+
+        self.app.push_screen(
+            PathPicker(
+                "Load a calibration file",
+                "A ROS or OpenCV calibration file (YAML, XML, JSON), or the folder with the original "
+                "system's calibration_matrix.npy and distortion_coefficients.npy.",
+            ),
+            self._calibration_picked,  # type: ignore[attr-defined]
+        )
+
+    def _calibration_picked(self: LiveScreen, path: Path | None) -> None:  # type: ignore[misc]
+        from posedetector.calibration_io import load_calibration
+
+        if path is None:
+            return
+        settings = self.pd_app.settings
+        cam = settings.camera
+        try:
+            load_calibration(path, (cam.width or 640, cam.height or 480))
+        except PoseDetectorError as e:
+            self.hint(f"Not loaded: {e}", error=True)
+            return
+        if self.pd_app.update_settings(calibrations=settings.with_calibration(cam.source, path).calibrations):
+            self.notify(f"Calibration for {settings.camera_name} saved: {path}")
+        self.begin(cam)

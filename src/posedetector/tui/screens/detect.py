@@ -27,9 +27,8 @@ from posedetector.sources.base import Frame, FrameSource, SourceInfo
 from posedetector.tui.live import Processed
 from posedetector.tui.messages import FrameProcessed, SourceClosed, SourceFailed, SourceOpened
 from posedetector.tui.recording import RecordingSlot
-from posedetector.tui.screens.base import LiveScreen
+from posedetector.tui.screens.base import CalibrationChoices, LiveScreen
 from posedetector.tui.state import calibration_status, is_synthetic, tag_label
-from posedetector.tui.widgets.path_picker import PathPicker
 from posedetector.tui.widgets.preview import BGR, Overlay, Preview
 
 COLUMNS = ("id", "x mm", "y mm", "z mm", "roll °", "pitch °", "yaw °", "err px", "± mm")
@@ -112,7 +111,7 @@ def camera_and_tags(
     return model, settings.tags, f"calibration: {Path(path).name} · markers: {tag_label(settings)}"
 
 
-class DetectScreen(LiveScreen):
+class DetectScreen(CalibrationChoices, LiveScreen):
     """Eye-to-hand pose detection."""
 
     HELP = HELP
@@ -206,37 +205,15 @@ class DetectScreen(LiveScreen):
 
     @on(Button.Pressed, "#use-synthetic")
     def _use_synthetic(self) -> None:
-        cam = self.pd_app.settings.camera
-        self.begin(CameraSettings("synthetic", cam.width or 640, cam.height or 480, cam.fps or 30.0))
+        self.use_synthetic_camera()
 
     @on(Button.Pressed, "#go-calibrate")
     def _go_calibrate(self) -> None:
-        self.pd_app.open_screen("calibrate", replace=True)
+        self.go_calibrate()
 
     @on(Button.Pressed, "#load-calibration")
     def _load_calibration(self) -> None:
-        self.app.push_screen(
-            PathPicker(
-                "Load a calibration file",
-                "A ROS or OpenCV calibration file (YAML, XML, JSON), or the folder with the original "
-                "system's calibration_matrix.npy and distortion_coefficients.npy.",
-            ),
-            self._calibration_picked,
-        )
-
-    def _calibration_picked(self, path: Path | None) -> None:
-        if path is None:
-            return
-        settings = self.pd_app.settings
-        cam = settings.camera
-        try:
-            load_calibration(path, (cam.width or 640, cam.height or 480))
-        except PoseDetectorError as e:
-            self.hint(f"Not loaded: {e}", error=True)
-            return
-        if self.pd_app.update_settings(calibrations=settings.with_calibration(cam.source, path).calibrations):
-            self.notify(f"Calibration for {settings.camera_name} saved: {path}")
-        self.begin(cam)
+        self.pick_calibration_file()
 
     # ------------------------------------------------------------------ worker side
 

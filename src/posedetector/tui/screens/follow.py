@@ -20,7 +20,6 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
@@ -34,7 +33,6 @@ from textual.containers import Grid, Horizontal, Vertical
 from textual.message import Message
 from textual.widgets import Button, ContentSwitcher, Input, Select, Static
 
-from posedetector.calibration_io import load_calibration
 from posedetector.camera_model import CameraModel
 from posedetector.config import PanTiltSettings
 from posedetector.errors import PoseDetectorError
@@ -53,10 +51,9 @@ from posedetector.tui.pantilt_session import (
     PanTiltSession,
     protocol_of,
 )
-from posedetector.tui.screens.base import LiveScreen
+from posedetector.tui.screens.base import CalibrationChoices, LiveScreen
 from posedetector.tui.screens.detect import camera_and_tags, pose_overlay
 from posedetector.tui.state import calibration_status, is_synthetic
-from posedetector.tui.widgets.path_picker import PathPicker
 from posedetector.tui.widgets.preview import Preview
 
 OTHER = "__other__"
@@ -150,7 +147,7 @@ def _deg(value: float | None) -> str:
     return "relaxed" if value is None else f"{value:+7.2f}°"
 
 
-class FollowScreen(LiveScreen):
+class FollowScreen(CalibrationChoices, LiveScreen):
     """Eye-in-hand following with a pan-tilt unit."""
 
     HELP = HELP
@@ -269,37 +266,15 @@ class FollowScreen(LiveScreen):
 
     @on(Button.Pressed, "#follow-synthetic")
     def _use_synthetic(self) -> None:
-        cam = self.pd_app.settings.camera
-        self.begin(CameraSettings("synthetic", cam.width or 640, cam.height or 480, cam.fps or 30.0))
+        self.use_synthetic_camera()
 
     @on(Button.Pressed, "#follow-go-calibrate")
     def _go_calibrate(self) -> None:
-        self.pd_app.open_screen("calibrate", replace=True)
+        self.go_calibrate()
 
     @on(Button.Pressed, "#follow-load-calibration")
     def _load_calibration(self) -> None:
-        self.app.push_screen(
-            PathPicker(
-                "Load a calibration file",
-                "A ROS or OpenCV calibration file (YAML, XML, JSON), or the folder with the original "
-                "system's calibration_matrix.npy and distortion_coefficients.npy.",
-            ),
-            self._calibration_picked,
-        )
-
-    def _calibration_picked(self, path: Path | None) -> None:
-        if path is None:
-            return
-        settings = self.pd_app.settings
-        cam = settings.camera
-        try:
-            load_calibration(path, (cam.width or 640, cam.height or 480))
-        except PoseDetectorError as e:
-            self.hint(f"Not loaded: {e}", error=True)
-            return
-        if self.pd_app.update_settings(calibrations=settings.with_calibration(cam.source, path).calibrations):
-            self.notify(f"Calibration for {settings.camera_name} saved: {path}")
-        self.begin(cam)
+        self.pick_calibration_file()
 
     # ------------------------------------------------------------------ ports
 
