@@ -208,8 +208,11 @@ def test_detect_shows_the_rendered_markers_pose_and_records_it(settings_path: Pa
             # c: x, y, z of the camera in the marker frame, as the original showed.
             await pilot.press("c")
             rvec, tvec = result.frame.truth[7]
-            cam = -rvec_to_matrix(rvec).T @ tvec
-            assert np.allclose(row_values(table, "7")[1:4], cam, atol=0.01 * tvec[2])
+            shown = next(m for m in result.markers if m.marker_id == 7)
+            # The table shows the (filtered) pose's own −Rᵀt; against the truth it is off by the
+            # filter's lag times the ~0.5 m lever arm, so compare with the truth loosely.
+            assert np.allclose(row_values(table, "7")[1:4], shown.cam2marker_mm, atol=0.06)
+            assert np.allclose(shown.cam2marker_mm, -rvec_to_matrix(rvec).T @ tvec, atol=0.02 * tvec[2])
             assert "camera in marker" in str(table.border_title)
             # r records the stream to JSON lines and CSV.
             await pilot.press("p", "r")
