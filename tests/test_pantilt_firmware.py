@@ -107,8 +107,10 @@ def test_reset_on_every_open(board: Board) -> None:
 
 def test_closed_loop_over_the_pty(board: Board) -> None:
     # Wall-clock time here (the firmware runs on its own clock), so the frames are paced at 30 fps.
-    run = run_loop(STILL_15, 75, url=board.port, protocol="line", realtime=True)
-    check_converges(run)
+    # The 2 s settling bound is proven in simulated time (test_follow_closed_loop.py); on the wall
+    # clock a busy machine delays frames, so this run only has to converge, within 3 s.
+    run = run_loop(STILL_15, 105, url=board.port, protocol="line", realtime=True)
+    check_converges(run, settle_s=3.0)
 
 
 def test_unplugged_mid_run(board: Board) -> None:
