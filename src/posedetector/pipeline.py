@@ -94,9 +94,10 @@ class PosePipeline:
             cands = solve_marker_candidates(det.corners_px, side, camera)
             # Ambiguous: keep to the marker's last unambiguous rotation (if recent), else its last one;
             # an unlucky pick then cannot carry over from one ambiguous frame to the next.
+            prev = self._last_rvec.get(det.marker_id)
             confident = self._confident.get(det.marker_id)
-            recent = confident is not None and 0 <= frame.timestamp_s - confident[0] <= self.REFERENCE_S
-            prev = confident[1] if recent else self._last_rvec.get(det.marker_id)  # type: ignore[index]
+            if confident is not None and 0 <= frame.timestamp_s - confident[0] <= self.REFERENCE_S:
+                prev = confident[1]
             if cands.ambiguity <= self.AMBIGUOUS:
                 self._confident[det.marker_id] = (frame.timestamp_s, cands.solutions[0][0])
             if prev is not None and cands.ambiguity > self.AMBIGUOUS:
@@ -106,8 +107,12 @@ class PosePipeline:
             sigma = None
             if det.corner_sigma_px is not None:
                 sigma = translation_sigma_mm(rvec, tvec, side, camera, det.corner_sigma_px)
-            pose = MarkerPose(det.marker_id, self.tags.dictionary, side, det.corners_px, rvec, tvec, err)
-            poses.append(replace(pose, ambiguity=cands.ambiguity, sigma_mm=sigma))
+            poses.append(
+                MarkerPose(
+                    det.marker_id, self.tags.dictionary, side, det.corners_px, rvec, tvec, err,
+                    ambiguity=cands.ambiguity, sigma_mm=sigma,
+                )
+            )  # fmt: skip
         self._last_rvec = {p.marker_id: p.rvec for p in poses}
         if self.pose_filter is not None:
             poses = self.pose_filter(poses, frame.timestamp_s)
