@@ -34,12 +34,10 @@ Every problem raises :class:`CalibrationFileError` with one line naming the file
 
 from __future__ import annotations
 
-import contextlib
 import io
 import os
 import re
 import shutil
-import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from datetime import datetime
@@ -51,6 +49,7 @@ import numpy as np
 
 from posedetector.camera_model import CameraModel
 from posedetector.errors import CalibrationFileError
+from posedetector.files import replace_atomically
 
 # Format names, stored in CameraModel.extra["source_format"] (and SavedFile.format).
 ROS_YAML = "ros-yaml"
@@ -491,23 +490,15 @@ def write_atomic(path: str | os.PathLike[str], data: bytes, keep_backup: bool = 
             mode = p.stat().st_mode & 0o777
             if keep_backup:
                 backup = backup_path(p)
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                fh.write(data)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.chmod(tmp, mode)
+
+        def link_backup() -> None:
             if backup is not None:
                 try:
                     os.link(p, backup)
                 except OSError:  # filesystems without hard links
                     shutil.copy2(p, backup)
-            os.replace(tmp, p)
-        except BaseException:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
-            raise
+
+        replace_atomically(p, data, create_mode=0o600, chmod=mode, before_replace=link_backup)
         return backup
     except OSError as e:
         raise CalibrationFileError(f"cannot write {p}: {e.strerror or e}") from None

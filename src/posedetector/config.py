@@ -21,11 +21,9 @@ Writes are atomic (a temporary file in the same folder, then ``os.replace``).
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 import os
-import secrets
 import time
 import types
 import typing
@@ -35,6 +33,7 @@ from typing import Any, Literal
 
 from posedetector import dictionaries
 from posedetector.errors import InputError, PoseDetectorError
+from posedetector.files import replace_atomically
 from posedetector.settings import CameraSettings, TagSettings
 from posedetector.tags import FORMATS, PAPER_MM
 
@@ -391,20 +390,11 @@ def save_settings(settings: Settings, path: str | os.PathLike[str]) -> Path:
     """Write the settings atomically (temporary file in the same folder, then ``os.replace``)."""
     path = Path(path)
     data = (json.dumps(settings_to_json(settings), indent=2, sort_keys=False) + "\n").encode("utf-8")
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+        return replace_atomically(path, data, create_mode=0o644)
     except OSError as e:
-        with contextlib.suppress(OSError):
-            tmp.unlink(missing_ok=True)
         raise SettingsError(f"cannot save the settings to {path}: {e.strerror or e}") from None
-    return path
 
 
 class SettingsStore:

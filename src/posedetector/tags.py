@@ -16,7 +16,6 @@ a single page is written to the path given. A PDF sheet is always one file with 
 from __future__ import annotations
 
 import os
-import secrets
 import zlib
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -29,6 +28,7 @@ import numpy as np
 from posedetector import __version__
 from posedetector.dictionaries import check_id, get_dictionary, info
 from posedetector.errors import InputError
+from posedetector.files import replace_atomically
 
 PAPER_MM: dict[str, tuple[float, float]] = {"a4": (210.0, 297.0), "letter": (215.9, 279.4)}
 FORMATS: tuple[str, ...] = ("png", "svg", "pdf")
@@ -94,22 +94,10 @@ def marker_image(
 
 def _atomic_write(path: Path, data: bytes) -> Path:
     """Write ``data`` to ``path`` via a temp file in the same folder and ``os.replace``."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
     try:
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # mode honours the umask
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+        return replace_atomically(path, data)  # mode 0666 less the umask
     except OSError as e:
-        tmp.unlink(missing_ok=True)
         raise InputError(f"cannot write {path}: {e.strerror or e}") from None
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
 
 
 def write_png(
