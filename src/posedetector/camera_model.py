@@ -116,6 +116,35 @@ class CameraModel:
         )
         return img.reshape(-1, 2)
 
+    def distort_normalized(self, points: np.ndarray) -> np.ndarray:
+        """Ideal normalized coordinates (x/z, y/z), shape (..., 2), to distorted pixels, same shape.
+
+        OpenCV's model, evaluated in numpy for up to 8 coefficients (radial, tangential, rational):
+        for a few thousand points several times cheaper than ``cv2.projectPoints``' set-up.
+        """
+        pts = np.asarray(points, dtype=np.float64)
+        d = self.dist_coeffs
+        if d.size > 8:  # thin prism / tilted sensor terms: leave them to OpenCV
+            flat = pts.reshape(-1, 2)
+            obj = np.concatenate([flat, np.ones((len(flat), 1))], axis=1)
+            return self.project(obj, np.zeros(3), np.zeros(3)).reshape(pts.shape)
+        k = np.zeros(8)
+        k[: d.size] = d
+        k1, k2, p1, p2, k3, k4, k5, k6 = k
+        x, y = pts[..., 0], pts[..., 1]
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        if k4 or k5 or k6:
+            radial = radial / (1.0 + r2 * (k4 + r2 * (k5 + r2 * k6)))
+        xy2 = 2.0 * x * y
+        xd = x * radial + p1 * xy2 + p2 * (r2 + 2.0 * x * x)
+        yd = y * radial + p1 * (r2 + 2.0 * y * y) + p2 * xy2
+        m = self.camera_matrix
+        out = np.empty(pts.shape)
+        out[..., 0] = m[0, 0] * xd + m[0, 2]  # no skew term: as cv2.projectPoints
+        out[..., 1] = m[1, 1] * yd + m[1, 2]
+        return out
+
     def undistort_to_normalized(self, pixels: np.ndarray, iterations: int = 50) -> np.ndarray:
         """Map distorted pixel coordinates (N, 2) to ideal normalized coordinates (x/z, y/z), shape (N, 2).
 
