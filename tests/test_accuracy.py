@@ -12,7 +12,14 @@ import pytest
 from posedetector.bench import pipeline_method
 from posedetector.evaluation import AccuracyStats, accuracy_frames, clutter_frames, evaluate, plain_opencv
 from posedetector.pipeline import PosePipeline
+from posedetector.pose import marker_object_points
 from posedetector.settings import TagSettings
+from posedetector.sim.effects import Effects, apply_camera, to_uint8
+from posedetector.sim.renderer import Placement, Renderer
+from posedetector.sim.scene import FACING_CAMERA, default_camera
+from posedetector.sim.targets import MarkerTarget
+from posedetector.sources.base import Frame
+from posedetector.transforms import matrix_to_rvec, rot_x, rot_y
 
 
 @pytest.fixture(scope="module")
@@ -53,6 +60,29 @@ def test_no_depth_bias_at_1m_and_2m() -> None:
         assert s.detected == len(frames)
         assert abs(s.median_depth_bias_mm) < 0.0005 * distance  # < 0.5 mm at 1 m, < 1 mm at 2 m
         assert subpix.median_depth_bias_mm > 0.003 * distance  # the bias really is there to remove
+
+
+@pytest.mark.parametrize("background", [0.25, 0.55, 0.85])
+def test_no_inward_bias_on_small_cells(background: float) -> None:
+    # 480p, 1 m: cells of 2.9 px. Blur mixes the background (or a white code bit) into the border's
+    # and quiet zone's levels; uncorrected, on a dark background that moved corners 0.09 px inwards.
+    cam = default_camera(640, 480)
+    renderer = Renderer(cam, 3)
+    pipe = PosePipeline(cam, TagSettings("DICT_6X6_250", 50.0))
+    inward = []
+    for k in range(8):
+        r = rot_x(10 * (k % 3)) @ rot_y(8 * (k % 2)) @ FACING_CAMERA
+        t = np.array([-60.0 + 17 * k, 30.0 - 9 * k, 1000.0])
+        target = MarkerTarget("DICT_6X6_250", 10 + 7 * k, 50.0)
+        radiance = renderer.render([Placement(target, matrix_to_rvec(r), t)], np.float32(background))
+        img = to_uint8(apply_camera(radiance, Effects(0.9, 0.0, 0.0, 0.0, False), np.random.default_rng(k)))
+        (found,) = pipe.process(Frame(img, k, 0.0)).markers
+        true_px = cam.project(marker_object_points(50.0), matrix_to_rvec(r), t)
+        out = true_px - true_px.mean(axis=0)
+        out /= np.linalg.norm(out, axis=1, keepdims=True)
+        inward.append(-np.mean(((found.corners_px - true_px) * out).sum(axis=1)))
+    assert abs(np.mean(inward)) < 0.02  # px
+    assert np.max(np.abs(inward)) < 0.05
 
 
 def test_1080p() -> None:

@@ -104,7 +104,7 @@ def test_stream_keeps_the_consistent_solution_when_ippe_is_ambiguous() -> None:
     single_flips = stream_flips = 0
     ambiguities = []
     for k in range(40):
-        r = rot_x(8) @ rot_y(2 * np.sin(k / 10)) @ FACING_CAMERA
+        r = rot_x(6) @ rot_y(2 * np.sin(k / 10)) @ FACING_CAMERA
         t = np.array([20 + k * 0.5, -10, 900.0])
         radiance = renderer.render([Placement(target, matrix_to_rvec(r), t)], 0.6)
         frame = Frame(to_uint8(apply_camera(radiance, effects, np.random.default_rng(k))), k, k / 30)

@@ -21,28 +21,33 @@ CAM = default_camera(1280, 720)
 
 
 @pytest.mark.parametrize(
-    ("t_mm", "tilt", "effects"),
+    ("size", "t_mm", "tilt", "effects", "bounds"),
     [
-        ((30.0, 20.0, 400.0), 20.0, Effects(0.9, 0.015, 0.012, 0.0, False)),
-        ((100.0, -50.0, 800.0), 40.0, Effects(1.5, 0.04, 0.02, 0.0, False)),
+        ((1280, 720), (30.0, 20.0, 400.0), 20.0, Effects(0.9, 0.015, 0.012, 0.0, False), (0.75, 1.35)),
+        ((1280, 720), (100.0, -50.0, 800.0), 40.0, Effects(1.5, 0.04, 0.02, 0.0, False), (0.75, 1.35)),
+        # A 23 px marker: the level's own error counts as much as the scatter of the edge points.
+        ((640, 480), (20.0, 10.0, 900.0), 30.0, Effects(0.9, 0.015, 0.012, 0.0, False), (0.5, 1.5)),
     ],
 )
-def test_predicted_sigma_matches_observed_scatter(t_mm: tuple, tilt: float, effects: Effects) -> None:
+def test_predicted_sigma_matches_observed_scatter(
+    size: tuple, t_mm: tuple, tilt: float, effects: Effects, bounds: tuple
+) -> None:
+    cam = default_camera(*size)
     r = rot_x(tilt) @ FACING_CAMERA
-    radiance = Renderer(CAM, 2).render(
+    radiance = Renderer(cam, 2).render(
         [Placement(MarkerTarget("DICT_6X6_250", 3, 50.0), matrix_to_rvec(r), np.array(t_mm))], 0.6
     )
-    pipe = PosePipeline(CAM, TagSettings("DICT_6X6_250", 50.0))
-    markers = [
-        pipe.process(
-            Frame(to_uint8(apply_camera(radiance, effects, np.random.default_rng(k))), k, k / 30)
-        ).markers[0]
+    pipe = PosePipeline(cam, TagSettings("DICT_6X6_250", 50.0))
+    results = [
+        pipe.process(Frame(to_uint8(apply_camera(radiance, effects, np.random.default_rng(k))), k, k / 30))
         for k in range(50)
     ]
+    markers = [r.markers[0] for r in results if r.markers and r.markers[0].sigma_mm is not None]
+    assert len(markers) >= 40  # OpenCV misses the small marker in a frame or two
     observed = np.array([m.tvec_mm for m in markers]).std(axis=0)
     predicted = np.median([m.sigma_mm for m in markers], axis=0)
     ratio = predicted / observed
-    assert np.all((ratio > 0.6) & (ratio < 2.0)), ratio
+    assert np.all((ratio > bounds[0]) & (ratio < bounds[1])), ratio
 
 
 def test_calibration_uncertainty_adds_depth_error() -> None:

@@ -29,8 +29,15 @@ class Detection:
 
     marker_id: int
     corners_px: np.ndarray
-    corner_sigma_px: float | None = None
-    """Standard error of each corner coordinate, when the refinement measured it."""
+    corner_cov_px: np.ndarray | None = None
+    """Covariance (8, 8) px² of the corners (x0, y0, ..., x3, y3), when the refinement measured it."""
+
+    @property
+    def corner_sigma_px(self) -> float | None:
+        """RMS standard error of a corner coordinate, px (None when not measured)."""
+        if self.corner_cov_px is None:
+            return None
+        return float(np.sqrt(np.trace(self.corner_cov_px) / 8.0))
 
 
 def detector_parameters(refine: Refinement = "edges") -> cv2.aruco.DetectorParameters:
@@ -84,12 +91,12 @@ class MarkerDetector:
         self, gray: np.ndarray, found: list[tuple[int, np.ndarray]], camera: CameraModel | None
     ) -> list[Detection]:
         pts = [c for _, c in found]
-        sigmas: list[float | None] = [None] * len(pts)
+        covs: list[np.ndarray | None] = [None] * len(pts)
         if self.refine == "edges":
             for k, r in enumerate(EdgeRefiner(camera).refine_many(gray, pts, self._cells)):
                 if r is not None:
-                    pts[k], sigmas[k] = r
-        return [Detection(i, p, sg) for (i, _), p, sg in zip(found, pts, sigmas, strict=True)]
+                    pts[k], covs[k] = r
+        return [Detection(i, p, cov) for (i, _), p, cov in zip(found, pts, covs, strict=True)]
 
 
 class TrackingDetector(MarkerDetector):

@@ -105,8 +105,8 @@ class PosePipeline:
             else:
                 rvec, tvec, err = cands.solutions[0]
             sigma = None
-            if det.corner_sigma_px is not None:
-                sigma = translation_sigma_mm(rvec, tvec, side, camera, det.corner_sigma_px)
+            if det.corner_cov_px is not None:
+                sigma = translation_sigma_mm(rvec, tvec, side, camera, det.corner_cov_px)
             poses.append(
                 MarkerPose(
                     det.marker_id, self.tags.dictionary, side, det.corners_px, rvec, tvec, err,

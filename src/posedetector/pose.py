@@ -161,23 +161,34 @@ def intrinsics_std(camera: CameraModel) -> np.ndarray | None:
 
 
 def translation_sigma_mm(
-    rvec: np.ndarray, tvec_mm: np.ndarray, side_mm: float, camera: CameraModel, corner_sigma_px: float
+    rvec: np.ndarray,
+    tvec_mm: np.ndarray,
+    side_mm: float,
+    camera: CameraModel,
+    corner_noise_px: float | np.ndarray,
 ) -> np.ndarray:
     """σ of the marker's position (x, y, z mm, camera frame) from corner noise and calibration uncertainty.
 
-    First-order propagation through the projection: Cov = σ²(JᵀJ)⁻¹ for corner noise σ (px) per
-    coordinate, plus A·J_k·Σ_k·J_kᵀ·Aᵀ with A = (JᵀJ)⁻¹Jᵀ for the intrinsics' covariance Σ_k (diagonal,
+    ``corner_noise_px`` is either one σ (px) for every corner coordinate, independent, or the
+    corners' covariance (8, 8) px² (x0, y0, ..., x3, y3), as the edge refinement measures it:
+    corners on a shared edge err together, which matters most for the distance.
+    First-order propagation through the projection, with A = (JᵀJ)⁻¹Jᵀ: Cov = A·Σ_c·Aᵀ (= σ²(JᵀJ)⁻¹
+    for independent corners), plus A·J_k·Σ_k·J_kᵀ·Aᵀ for the intrinsics' covariance Σ_k (diagonal,
     from the calibration's standard deviations).
     """
     obj = marker_object_points(side_mm)
     _, jac = cv2.projectPoints(obj, rvec, tvec_mm, camera.camera_matrix, camera.dist_coeffs)
     jp = jac[:, :6]  # d(corners)/d(rvec, tvec)
-    jtj_inv = np.linalg.pinv(jp.T @ jp)
-    cov = corner_sigma_px**2 * jtj_inv
+    try:
+        jtj_inv = np.linalg.inv(jp.T @ jp)  # a tenth of pinv's cost; singular only for a degenerate view
+    except np.linalg.LinAlgError:
+        jtj_inv = np.linalg.pinv(jp.T @ jp)
+    a = jtj_inv @ jp.T
+    noise = np.asarray(corner_noise_px, dtype=np.float64)
+    cov = a @ noise @ a.T if noise.ndim == 2 else float(noise) ** 2 * jtj_inv
     std = intrinsics_std(camera)
     if std is not None:
         # Columns after rvec, tvec: fx, fy, cx, cy, then the distortion coefficients.
         jk = jac[:, 6 : 6 + min(std.size, jac.shape[1] - 6)]
-        a = jtj_inv @ jp.T
         cov = cov + a @ jk @ np.diag(std[: jk.shape[1]] ** 2) @ jk.T @ a.T
     return np.sqrt(np.clip(np.diag(cov)[3:6], 0.0, None))

@@ -6,69 +6,177 @@ under blur pulls the estimate inwards, so distances read long) or search the who
 where it is cleanest — along its middle, away from the corners — at many points: the sub-pixel
 position where the intensity profile across the edge crosses half-way between the black border
 and the white quiet zone. A symmetric blur moves no such crossing, so there is no inward bias.
-The edge points are undistorted, where the edges are straight lines, fitted with total least
-squares, and the corners are the intersections of adjacent lines, distorted back to pixels.
+The edge points are mapped to undistorted coordinates, where the edges are straight lines,
+fitted with total least squares, and the corners are the intersections of adjacent lines,
+distorted back to pixels.
+
+Small markers need one more step. With cells of 2-4 px, blur mixes a little of the next cells
+(a code bit inside, the background outside) into the levels of the border and the quiet zone,
+which moves the half-way level, and so the edge, by up to a tenth of a pixel: several mm at 1 m.
+So each level is read in the middle of its cell, the next cells' levels too, and the mixing,
+whose amount follows from the blur measured on the edge itself, is undone.
 
 Only pixels on short profiles across the edges are read, and all markers of a frame are
-processed together so the per-call cost of numpy is paid once per frame.
+processed together in one pass, so the per-call cost of numpy is paid once per frame.
 """
 
 from __future__ import annotations
+
+import math
 
 import cv2
 import numpy as np
 
 from posedetector.camera_model import CameraModel
 
-PROFILE_SAMPLES = 13
-"""Samples across each edge (from -half to +half)."""
-EDGE_SAMPLES = 64
+PROFILE_SAMPLES = 21
+"""Samples across each edge, from -half to +half."""
+EDGE_SAMPLES = 25
 """Profiles along each edge, spread over its middle 76 % (the corners themselves are blurred)."""
+MAX_HALF_PX = 8.0
+"""Longest reach of a profile either side of an edge, px."""
+CONTOUR_INSET_PX = 0.5
+"""OpenCV's unrefined edges run through the centres of the border's outermost dark pixels, about
+half a pixel inside the true edges: the search starts this far further out."""
 
-CORNER_SIGMA_FACTOR = 2.5
-"""Corner σ / (edge-fit RMS / √N): the offset error plus the direction error's lever arm."""
+NOISE_CORRELATION_PX = 1.0
+"""Profiles closer than this along an edge share pixels (bilinear interpolation): their noise is
+not independent, so an edge counts at most one independent profile per this many px."""
 
 _UNIT_PROFILE = np.linspace(-1.0, 1.0, PROFILE_SAMPLES)
-_CENTRE_DISTANCE = np.abs(np.arange(PROFILE_SAMPLES - 1) - PROFILE_SAMPLES // 2)
+_SEGMENTS = np.arange(PROFILE_SAMPLES - 1)
+_HALF_CELLS = np.array([-3.0, -1.0, 1.0, 3.0])
+"""Middles of the code bit, border, quiet zone and background cells round an edge, in half cells."""
+_BILINEAR_VARIANCE = 1.0 / 6.0
+"""px²: bilinear interpolation between pixels blurs a profile by this much, on average over phases."""
+_SQRT_2PI = math.sqrt(2.0 * math.pi)
 _T = np.concatenate([[0.0], np.linspace(0.12, 0.88, EDGE_SAMPLES)])[None, None, :, None]
+_SPAN = 0.76  # of each edge's length, covered by its profiles
+_CORNERS = np.arange(4)
 _NEXT = np.array([1, 2, 3, 0])
 _PREV = np.array([3, 0, 1, 2])
 _OPPOSITE = np.array([2, 3, 0, 1])
 
+# Blur that mixes a share s of each neighbouring cell into the middle of a cell turns the levels x
+# of four adjacent cells into the levels read there, r = (I - s L) x, with L the Laplacian of the
+# path graph (the end cells' far neighbours taken as like themselves). L's eigenvectors do not
+# depend on s, so undoing the mixing is two small matrix products: x = V diag(1 / (1 - s λ)) Vᵀ r.
+_EIGVAL, _EIGVEC = np.linalg.eigh(
+    np.array([[1.0, -1.0, 0.0, 0.0], [-1.0, 2.0, -1.0, 0.0], [0.0, -1.0, 2.0, -1.0], [0.0, 0.0, -1.0, 1.0]])
+)
 
-def _fit_lines(pts: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+
+def _unmix(read: np.ndarray, share: np.ndarray) -> np.ndarray:
+    """True levels (E, 4, k) of four adjacent cells from those ``read`` (E, 4, k) in their middles,
+    when blur mixes ``share`` (E,) of each neighbouring cell into a cell's middle."""
+    scale = 1.0 / (1.0 - share[:, None, None] * _EIGVAL[None, :, None])
+    return _EIGVEC @ (scale * (_EIGVEC.T @ read))
+
+
+def _median_rows(x: np.ndarray) -> np.ndarray:
+    """Median along the last axis (of odd length): one partition, cheaper than ``np.median``."""
+    k = x.shape[-1] // 2
+    return np.partition(x, k, axis=-1)[..., k]
+
+
+def _cubic(pm: np.ndarray, p0: np.ndarray, p1: np.ndarray, p2: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Coefficients (a1, a2, a3) of the cubic p0 + a1 u + a2 u² + a3 u³ through samples at u = -1, 0, 1, 2."""
+    a1 = -pm / 3 - p0 / 2 + p1 - p2 / 6
+    a2 = pm / 2 - p0 + p1 / 2
+    a3 = (p0 - p1) / 2 + (p2 - pm) / 6
+    return a1, a2, a3
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.sqrt((v * v).sum(axis=-1, keepdims=True))
+
+
+def _perp(v: np.ndarray) -> np.ndarray:
+    """(x, y) → (y, -x): for a clockwise polygon's edge direction, the outward normal."""
+    out = np.empty_like(v)
+    out[..., 0], out[..., 1] = v[..., 1], -v[..., 0]
+    return out
+
+
+def _fit_lines(pts: np.ndarray, mask: np.ndarray, rounds: int = 3) -> tuple[np.ndarray, ...]:
     """Total-least-squares lines ``n·p = c`` (|n| = 1) through each row of ``pts`` (E, n, 2).
 
-    Points where ``mask`` is False are ignored; one round drops outliers beyond 3 RMS.
-    Returns normals (E, 2), offsets (E,), the RMS residual (E,) and the points used (E,).
+    Points where ``mask`` is False are ignored; up to ``rounds - 1`` times, points beyond 3 robust
+    standard deviations are dropped and the line refitted.
+    Returns normals (E, 2), offsets (E,), the RMS residual (E,), the points used (E,), their
+    centroids (E, 2) and their spread along the line, Σ t² (E,), t measured from the centroid.
     """
+    # Points as complex numbers: the centred points' sum of squares has the line's direction as its
+    # (doubled) angle, a handful of numpy calls instead of a 2x2 eigenproblem.
+    p = pts[..., 0] + 1j * pts[..., 1]
     w = mask.astype(np.float64)
-    for _ in range(2):
-        sw = np.maximum(w.sum(axis=1, keepdims=True), 1e-12)
-        mean = (pts * w[..., None]).sum(axis=1) / sw
-        d = pts - mean[:, None, :]
-        sxx = (w * d[..., 0] ** 2).sum(axis=1)
-        syy = (w * d[..., 1] ** 2).sum(axis=1)
-        sxy = (w * d[..., 0] * d[..., 1]).sum(axis=1)
-        theta = 0.5 * np.arctan2(2 * sxy, sxx - syy)  # direction of the line
-        normal = np.stack([-np.sin(theta), np.cos(theta)], axis=1)
-        res = (d * normal[:, None, :]).sum(axis=2)
-        rms = np.sqrt((w * res**2).sum(axis=1) / sw[:, 0])
-        inlier = np.abs(res) <= 3.0 * rms[:, None] + 1e-12
-        if np.all(inlier | (w == 0)):
+    rows = np.arange(len(p))
+    for round_ in range(rounds):
+        sw = np.maximum(w.sum(axis=1), 1e-12)
+        mean = (w * p).sum(axis=1) / sw
+        d = p - mean[:, None]
+        m2 = (w * d * d).sum(axis=1)
+        direction = np.sqrt(m2 / np.maximum(np.abs(m2), 1e-300))  # unit vector along the line
+        res = (d * direction.conj()[:, None]).imag  # signed distances from the line
+        rms = np.sqrt((w * res**2).sum(axis=1) / sw)
+        if round_ == rounds - 1:
+            break
+        # Outliers (a blob over the edge, a crossing on the background) inflate the RMS, so they
+        # are judged against the median absolute residual of the points in use.
+        used = w > 0
+        ranked = np.sort(np.where(used, np.abs(res), np.inf), axis=1)
+        scale = 1.4826 * ranked[rows, np.maximum(used.sum(axis=1) - 1, 0) // 2]
+        inlier = np.abs(res) <= 3.0 * scale[:, None] + 1e-12
+        if (inlier | ~used).all():
             break
         w = w * inlier
-    return normal, (normal * mean).sum(axis=1), rms, w.sum(axis=1)
+    normal = np.empty((len(p), 2))
+    normal[:, 0], normal[:, 1] = -direction.imag, direction.real
+    centroid = np.empty((len(p), 2))
+    centroid[:, 0], centroid[:, 1] = mean.real, mean.imag
+    spread = (w * (d * direction.conj()[:, None]).real ** 2).sum(axis=1)
+    return normal, (mean * direction.conj()).imag, rms, w.sum(axis=1), centroid, spread
 
 
-def _bilinear(gray: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """Grey levels at sub-pixel positions ``pts`` (..., 2) by bilinear interpolation, edges clamped.
+def _corner_covariance(
+    corners: np.ndarray,
+    normal: np.ndarray,
+    centroid: np.ndarray,
+    var_offset: np.ndarray,
+    var_angle: np.ndarray,
+) -> np.ndarray:
+    """(K, 8, 8) covariance of the corners (x0, y0, ..., x3, y3) from their lines' uncertainties.
+
+    Line k (normal ``normal[:, k]``, through ``centroid[:, k]``) shifts by an offset δo and turns
+    by δθ about its centroid, independently (variances (K, 4) ``var_offset``, ``var_angle``); at
+    a point t along it from the centroid it moves δo + t δθ along its normal. Corner k, where
+    lines k-1 and k meet, moves by M⁻¹ (their two movements there), M the 2x2 of their normals.
+    """
+    k_markers = len(corners)
+    prev_n = normal[:, _PREV]
+    det = prev_n[..., 0] * normal[..., 1] - prev_n[..., 1] * normal[..., 0]  # (K, 4)
+    det = np.where(np.abs(det) > 1e-12, det, 1e-12)[..., None]
+    # M⁻¹'s columns: how corner k moves per unit movement of line k-1, and of line k.
+    by_prev, by_this = _perp(normal) / det, -_perp(prev_n) / det  # (K, 4, 2)
+    direction = -_perp(normal)  # along each line (any consistent sign)
+    t_prev = ((corners - centroid[:, _PREV]) * direction[:, _PREV]).sum(axis=2)[..., None]
+    t_this = ((corners - centroid) * direction).sum(axis=2)[..., None]
+    jac = np.zeros((k_markers, 4, 4, 2, 2))  # [corner k, line j, corner x/y, offset/angle]
+    jac[:, _CORNERS, _PREV] = np.stack([by_prev, by_prev * t_prev], axis=3)
+    jac[:, _CORNERS, _CORNERS] = np.stack([by_this, by_this * t_this], axis=3)
+    jac = jac.transpose(0, 1, 3, 2, 4).reshape(k_markers, 8, 8)
+    var = np.stack([var_offset, var_angle], axis=2).reshape(k_markers, 1, 8)
+    return (jac * var) @ jac.transpose(0, 2, 1)
+
+
+def _bilinear(gray: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Grey levels at sub-pixel positions (x, y) px by bilinear interpolation, edges clamped.
 
     A few thousand samples per frame: gathering them in numpy beats ``cv2.remap``'s set-up cost.
     """
     h, w = gray.shape
-    x = np.clip(pts[..., 0], 0, w - 1.001)
-    y = np.clip(pts[..., 1], 0, h - 1.001)
+    x = np.minimum(np.maximum(x, 0.0), w - 1.001)
+    y = np.minimum(np.maximum(y, 0.0), h - 1.001)
     x0, y0 = x.astype(np.intp), y.astype(np.intp)
     fx, fy = x - x0, y - y0
     flat = gray.ravel()
@@ -85,11 +193,19 @@ def _intersect_adjacent(normal: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, 
     """
     n1, c1 = normal[:, _PREV], c[:, _PREV]
     det = n1[..., 0] * normal[..., 1] - n1[..., 1] * normal[..., 0]
-    ok = np.all(np.abs(det) > 1e-9, axis=1)
-    det = np.where(np.abs(det) > 1e-9, det, 1.0)
-    x = (c1 * normal[..., 1] - n1[..., 1] * c) / det
-    y = (n1[..., 0] * c - c1 * normal[..., 0]) / det
-    return np.stack([x, y], axis=2), ok
+    good = np.abs(det) > 1e-9
+    det = np.where(good, det, 1.0)
+    out = np.empty(normal.shape)
+    out[..., 0] = (c1 * normal[..., 1] - n1[..., 1] * c) / det
+    out[..., 1] = (n1[..., 0] * c - c1 * normal[..., 0]) / det
+    return out, good.all(axis=1)
+
+
+def _expand(corners: np.ndarray, px: float) -> np.ndarray:
+    """Corners (K, 4, 2) of the quadrilaterals whose edges lie ``px`` outside those of ``corners``."""
+    normal = _unit(_perp(corners[:, _NEXT] - corners))
+    out, ok = _intersect_adjacent(normal, (normal * corners).sum(axis=2) + px)
+    return np.where(ok[:, None, None], out, corners)
 
 
 class EdgeRefiner:
@@ -99,32 +215,20 @@ class EdgeRefiner:
     without one, in pixels.
     """
 
-    def __init__(
-        self,
-        camera: CameraModel | None,
-        min_contrast: float = 20.0,
-        iterations: int = 2,
-        half_cells: float = 0.6,
-    ) -> None:
+    def __init__(self, camera: CameraModel | None, min_contrast: float = 20.0) -> None:
         self.camera = camera
         self.min_contrast = min_contrast
         """Grey levels between the black border and the quiet zone below which a profile is unused."""
-        self.iterations = iterations
-        self.half_cells = half_cells
-        """Half-length of each profile across an edge, in cells of the marker at that edge."""
 
     # pixel ↔ straight-line coordinates (normalized if the camera is known)
     def _undistort(self, px: np.ndarray) -> np.ndarray:
-        flat = px.reshape(-1, 2)
-        out = self.camera.undistort_to_normalized(flat) if self.camera is not None else flat
-        return out.reshape(px.shape)
+        if self.camera is None:
+            return px
+        # 10 fixed-point steps: converged to < 1e-6 px for lens distortion of webcam size.
+        return self.camera.undistort_to_normalized(px.reshape(-1, 2), 10).reshape(px.shape)
 
     def _distort(self, pts: np.ndarray) -> np.ndarray:
-        if self.camera is None:
-            return pts
-        flat = pts.reshape(-1, 2)
-        obj = np.concatenate([flat, np.ones((len(flat), 1))], axis=1)
-        return self.camera.project(obj, np.zeros(3), np.zeros(3)).reshape(pts.shape)
+        return pts if self.camera is None else self.camera.distort_normalized(pts)
 
     def refine(self, image: np.ndarray, corners_px: np.ndarray, cells: int) -> np.ndarray | None:
         """One marker: refined (4, 2) corners in px, or None when its edges cannot be measured."""
@@ -133,92 +237,170 @@ class EdgeRefiner:
 
     def refine_many(
         self, image: np.ndarray, corners_px: list[np.ndarray], cells: int
-    ) -> list[tuple[np.ndarray, float] | None]:
-        """Refine every marker of a frame: (corners (4, 2) px, corner σ px) or None when its edges
-        could not be measured. The σ is the standard error of each corner from the edge fits.
+    ) -> list[tuple[np.ndarray, np.ndarray] | None]:
+        """Refine every marker of a frame: (corners (4, 2) px, their covariance (8, 8) px²) or None
+        when its edges could not be measured. The covariance (of x0, y0, ..., x3, y3) follows from
+        the scatter of the edge points about their lines.
 
-        ``cells`` is the markers' side in cells (code bits + 2 for the border): each profile
-        across an edge spans ``half_cells`` of a cell either side, within the black border on
-        one side and the quiet zone on the other.
+        ``cells`` is the markers' side in cells (code bits + 2 for the border); the quiet zone
+        round each marker should be at least a cell wide.
         """
         if not corners_px:
             return []
         gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
         corners = np.stack([np.asarray(c, dtype=np.float64).reshape(4, 2) for c in corners_px])  # (K, 4, 2)
-        cell_px = np.linalg.norm(corners[:, _NEXT] - corners, axis=2).mean(axis=1) / cells  # (K,)
-        valid = cell_px >= 2.0
-        und = self._undistort(corners)
-        for _ in range(self.iterations):
-            und, ok, sigma = self._refine_once(gray, und, cells)
-            valid &= ok
-        scale = self.camera.fx if self.camera is not None else 1.0  # normalized → px
+        side = corners[:, _NEXT] - corners
+        cell_px = np.sqrt((side * side).sum(axis=2)).mean(axis=1) / cells  # (K,)
+        und, ok, cov = self._refine_once(gray, self._undistort(_expand(corners, CONTOUR_INSET_PX)), cells)
         refined = self._distort(und)
         # A corner that jumped means the edges were not what we thought: keep the caller's corners.
         jump = np.abs(refined - corners).max(axis=(1, 2))
-        valid &= np.isfinite(jump) & (jump <= np.maximum(2.0, cell_px))
-        return [(refined[k], float(sigma[k] * scale)) if valid[k] else None for k in range(len(corners))]
+        valid = ok & (cell_px >= 2.0) & np.isfinite(jump) & (jump <= np.maximum(2.0, cell_px))
+        scale = self.camera.fx if self.camera is not None else 1.0  # normalized → px
+        return [(refined[k], cov[k] * scale**2) if valid[k] else None for k in range(len(corners))]
 
     def _refine_once(
         self, gray: np.ndarray, und: np.ndarray, cells: int
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One pass over all edges of all markers: undistorted corners (K, 4, 2) in and out.
+        """All edges of all markers: undistorted corners (K, 4, 2) in and out.
 
-        Also returns which markers succeeded and each one's corner uncertainty (same units as ``und``).
+        Also returns which markers succeeded and their corners' covariance (K, 8, 8), in ``und``'s units.
         """
         k_markers, n, m = len(und), EDGE_SAMPLES, PROFILE_SAMPLES
-        # Samples on each edge (and the corner itself, t = 0): straight in undistorted space,
-        # so curved like the edge in the image.
+        e = 4 * k_markers
+        # Samples on each edge (and the corner itself, t = 0): straight in undistorted space, so
+        # curved like the edge in the image. With each, a point a small step out along the straight
+        # edge's normal: the profile's direction, and how far a pixel along it goes in straight-line
+        # coordinates, so the measured edge points need no (iterative) undistortion.
         edge_und = und[:, :, None, :] * (1 - _T) + und[:, _NEXT][:, :, None, :] * _T  # (K, 4, n+1, 2)
-        px = self._distort(edge_und)
-        corners, on_edge = px[:, :, 0], px[:, :, 1:]
-        tangent = on_edge[:, :, 2:] - on_edge[:, :, :-2]
-        tangent = np.concatenate([tangent[:, :, :1], tangent, tangent[:, :, -1:]], axis=2)
-        tangent /= np.linalg.norm(tangent, axis=3, keepdims=True)
-        normal = np.stack([tangent[..., 1], -tangent[..., 0]], axis=3)  # outwards for a clockwise polygon
-        # Under perspective the border is thinner across some edges than others: size each edge's
-        # profile from its distance to the opposite edge.
+        normal_und = _unit(_perp(und[:, _NEXT] - und))[:, :, None, :]  # (K, 4, 1, 2)
+        eps = 1.0 / self.camera.fx if self.camera is not None else 1.0
+        px = self._distort(np.concatenate([edge_und, edge_und[:, :, 1:] + eps * normal_und], axis=2))
+        corners, on_edge, stepped = px[:, :, 0], px[:, :, 1 : n + 1], px[:, :, n + 1 :]
+        # Profiles run along the image of the straight edge's normal: within a degree or two of the
+        # curved edge's own normal, and the same direction the step to ``stepped`` measured.
+        step_px = stepped - on_edge
+        px_per_und = np.sqrt((step_px * step_px).sum(axis=3)) / eps  # (K, 4, n)
+        normal = step_px / (eps * px_per_und[..., None])  # (K, 4, n, 2) unit, outwards
+        # Under perspective the border is thinner across some edges than others: each edge's cell
+        # width is its distance to the opposite edge over the cells between them.
         mids = (corners + corners[:, _NEXT]) / 2.0
-        cell_across = np.linalg.norm(mids - mids[:, _OPPOSITE], axis=2) / cells  # (K, 4)
-        half = np.clip(self.half_cells * cell_across, 1.0, 12.0)
-        s = _UNIT_PROFILE * half[..., None]  # (K, 4, m)
-        pts = on_edge[:, :, :, None, :] + s[:, :, None, :, None] * normal[:, :, :, None, :]
-        prof = _bilinear(gray, pts).reshape(k_markers, 4 * n, m)  # (K, 4n, m) grey levels
-        offset, found = self._edge_offsets(prof.reshape(4 * k_markers, n, m), s.reshape(4 * k_markers, m))
+        across = np.abs(((mids[:, _OPPOSITE] - mids) * normal[:, :, n // 2]).sum(axis=2))
+        cell = across / cells  # (K, 4) px
+        # Long enough to reach the middle of the next cell on both sides, wherever the edge is.
+        half = np.minimum(np.maximum(1.5 * cell + 1.0, 2.0), MAX_HALF_PX)
+        s = _UNIT_PROFILE * half[..., None]  # (K, 4, m) px
+        s_ = s[:, :, None, :]
+        prof = _bilinear(  # grey levels, (4K, n, m)
+            gray,
+            on_edge[..., 0, None] + s_ * normal[..., 0, None],
+            on_edge[..., 1, None] + s_ * normal[..., 1, None],
+        ).reshape(e, n, m)
+        # At most one profile per NOISE_CORRELATION_PX of edge is independent.
+        length_px = (_SPAN * np.sqrt(((corners[:, _NEXT] - corners) ** 2).sum(axis=2))).reshape(e)
+        independent = np.maximum(np.minimum(n, length_px / NOISE_CORRELATION_PX), 2.0)
+        offset, found, shift_var_px = self._edge_offsets(prof, s.reshape(e, m), cell.reshape(e), independent)
         enough = (found.sum(axis=1) >= 4).reshape(k_markers, 4).all(axis=1)
         found[~np.repeat(enough, 4)] = True  # keep the algebra finite; the marker is dropped anyway
-        edge_px = on_edge.reshape(4 * k_markers, n, 2) + offset[..., None] * normal.reshape(
-            4 * k_markers, n, 2
-        )
-        normal_l, c_l, rms, count = _fit_lines(self._undistort(edge_px), found)
-        new_und, ok = _intersect_adjacent(normal_l.reshape(k_markers, 4, 2), c_l.reshape(k_markers, 4))
+        edge_pts = edge_und[:, :, 1:] + (offset.reshape(k_markers, 4, n) / px_per_und)[..., None] * normal_und
+        normal_l, c_l, rms, count, centroid, spread = _fit_lines(edge_pts.reshape(e, n, 2), found)
+        normal_l, c_l = normal_l.reshape(k_markers, 4, 2), c_l.reshape(k_markers, 4)
+        new_und, ok = _intersect_adjacent(normal_l, c_l)
         ok &= enough
-        # A line's offset is known to rms/√N at its centroid; its direction error adds ~2.3x that at
-        # the ends, where the corners are (samples spread over the middle 76 % of the edge).
-        sigma = (CORNER_SIGMA_FACTOR * rms / np.sqrt(np.maximum(count, 1))).reshape(k_markers, 4).mean(axis=1)
-        return np.where(ok[:, None, None], new_und, und), ok, sigma
+        # Each line is uncertain in its offset at the centroid (scatter of its points, and the error
+        # of the level they were found at) and in its direction.
+        independent = np.maximum(np.minimum(count, independent), 2.0)
+        und_per_px = 1.0 / px_per_und.mean(axis=2).reshape(e)
+        var_offset = rms**2 / independent + shift_var_px * und_per_px**2
+        var_angle = rms**2 / np.maximum(spread * independent / np.maximum(count, 1), 1e-300)
+        cov = _corner_covariance(
+            np.where(ok[:, None, None], new_und, und),
+            normal_l,
+            centroid.reshape(k_markers, 4, 2),
+            var_offset.reshape(k_markers, 4),
+            var_angle.reshape(k_markers, 4),
+        )
+        return np.where(ok[:, None, None], new_und, und), ok, cov
 
-    def _edge_offsets(self, prof: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Sub-pixel position (px along the normal) of the dark-to-light step in each profile, and a mask.
+    def _edge_offsets(
+        self, prof: np.ndarray, s: np.ndarray, cell: np.ndarray, independent: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position (px along the normal) of the dark-to-light step in each profile, a mask, and the
+        variance (E,) px² of a shift common to an edge's positions (from the error of its level).
 
-        ``prof`` is (E edges, n profiles, m samples) at positions ``s`` (E, m). The step is where
-        the profile crosses half-way between the edge's black and white levels. One level per edge
-        (medians over all its profiles), so a white code bit or the background near a few samples
-        does not move their crossings. (Measured worse on the benchmark frames: a level per
-        profile, the gradient peak, and the area under the normalized profile.)
+        ``prof`` is (E edges, n profiles, m samples) at positions ``s`` (E, m) px; ``cell`` (E,) is
+        the width of a cell across each edge in px; ``independent`` (E,) how many of its profiles
+        have independent noise. The step is where the profile crosses half-way between the black
+        border's level and the quiet zone's, one pair of levels per edge (medians over its
+        profiles), freed of what blur mixes in from the neighbouring cells.
         """
         e, n, m = prof.shape
-        q = max(1, m // 4)
-        inner, outer = prof[:, :, :q], prof[:, :, -q:]
-        level = (np.median(inner.reshape(e, -1), axis=1) + np.median(outer.reshape(e, -1), axis=1)) / 2.0
-        flat = prof.reshape(e * n, m)
-        row_level = np.repeat(level, n)[:, None]
-        cross = (flat[:, 1:] >= row_level) & (flat[:, :-1] < row_level)  # (E n, m-1)
-        i = np.where(cross, _CENTRE_DISTANCE, 10**6).argmin(axis=1)  # the crossing nearest the centre
         rows = np.arange(e * n)
-        found = cross[rows, i]
-        p0, p1 = flat[rows, i], flat[rows, i + 1]
-        frac = (row_level[:, 0] - p0) / np.maximum(p1 - p0, 1e-6)
-        step = np.repeat(s[:, 1] - s[:, 0], n)
-        offset = (np.repeat(s[:, 0], n) + (i + frac) * step).reshape(e, n)
-        contrast = outer.mean(axis=2) - inner.mean(axis=2) > self.min_contrast
-        return offset, found.reshape(e, n) & contrast
+        table = prof.reshape(e * n, m)
+        flat = table.reshape(-1)
+        base = rows * m  # start of each profile in ``flat``
+        s0, h = np.repeat(s[:, 0], n), np.repeat(s[:, 1] - s[:, 0], n)  # (E n,) px
+        half_cell = np.repeat(0.5 * cell, n)
+
+        def at(pos: np.ndarray) -> np.ndarray:
+            """Profile values at positions ``pos`` (k, E n) px, linear between samples."""
+            idx = np.minimum(np.maximum((pos - s0) / h, 0.0), m - 1.000001)
+            i0 = idx.astype(np.intp)
+            i = base + i0
+            v0 = flat[i]
+            return v0 + (flat[i + 1] - v0) * (idx - i0)
+
+        def crossing(level: np.ndarray, near: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            """The rising crossing of ``level`` (E n,) in the segment nearest segment ``near``: which
+            segment (E n,), whether there is one, and where in it (0..1, linearly)."""
+            above = table >= level[:, None]
+            cross = above[:, 1:] & ~above[:, :-1]  # (E n, m - 1)
+            j = np.where(cross, np.abs(_SEGMENTS - near[:, None]), m).argmin(axis=1)
+            i = base + j
+            p0, p1 = flat[i], flat[i + 1]
+            return j, cross[rows, j], (level - p0) / np.maximum(p1 - p0, 1e-6)
+
+        # First the crossing nearest the expected edge, of the level half-way between those read
+        # half a cell either side of it.
+        black, white = at(_HALF_CELLS[1:3, None] * half_cell).reshape(2, e, n)
+        level = np.repeat(_median_rows(np.stack([black, white])).sum(axis=0), n) / 2
+        seg, found, u = crossing(level, np.full(e * n, (m - 2) / 2))  # the middle: the expected edge
+        pos = np.where(found, s0 + (seg + u) * h, 0.0)
+        i = base + seg
+        slope = (flat[i + 1] - flat[i]) / h  # grey/px
+        # Then the levels of the four cells, read in their middles either side of that crossing.
+        read = at(pos + _HALF_CELLS[:, None] * half_cell).reshape(4, e, n).transpose(1, 0, 2)  # (E, 4, n)
+        typical = _median_rows(read)[..., None]  # (E, 4, 1)
+        f = found.reshape(e, n)
+        steepest = (slope.reshape(e, n) * f).sum(axis=1) / np.maximum(f.sum(axis=1), 1)  # grey/px
+        share = np.zeros(e)
+        for _ in range(3):
+            # Each level, read in the middle of its cell, holds ``share`` of each neighbouring cell's
+            # level: undo that, then take the blur σ that sets the share from the steepest slope,
+            # contrast / (σ √(2π)), and the share from the σ (the middle is half a cell from an edge).
+            clean = _unmix(typical, share)
+            contrast = clean[:, 2, 0] - clean[:, 1, 0]
+            blur = np.maximum(contrast / (np.maximum(steepest, 1e-6) * _SQRT_2PI), 0.1)
+            z = cell / (2.0 * math.sqrt(2.0) * np.sqrt(blur**2 + _BILINEAR_VARIANCE))
+            share = np.minimum([0.5 * math.erfc(v) for v in z.tolist()], 0.3)
+        clean = _unmix(read, share)[:, 1:3].transpose(1, 0, 2)  # (2, E, n): border, quiet zone
+        b, w = _median_rows(clean)
+        level = np.repeat((b + w) / 2.0, n)
+        # The half-way level's own error, common to the whole edge (a median's: 1.25 σ / √n).
+        level_var = (1.25**2 / 4.0) * clean.var(axis=2).sum(axis=0) / independent
+        shift_var_px = level_var / np.maximum(steepest, 1e-6) ** 2  # (E,)
+        seg, ok, u = crossing(level, seg.astype(np.float64))
+        found &= ok
+        # On the cubic through the four samples round the crossing: a straight line between two
+        # samples of a blurred step misplaces it by up to a hundredth of a pixel, the same on every
+        # profile of an edge (they share their phase). One Newton step from the straight line.
+        i = base + seg
+        pm, p0 = flat[np.maximum(i - 1, base)], flat[i]
+        p1, p2 = flat[i + 1], flat[np.minimum(i + 2, base + m - 1)]
+        a1, a2, a3 = _cubic(pm, p0, p1, p2)
+        slope_u = a1 + u * (2 * a2 + 3 * a3 * u)
+        u = u - (p0 + u * (a1 + u * (a2 + a3 * u)) - level) / np.where(slope_u > 1e-6, slope_u, np.inf)
+        u = np.minimum(np.maximum(u, 0.0), 1.0)
+        contrast = read[:, 2] - read[:, 1]
+        pos = (s0 + (seg + u) * h).reshape(e, n)
+        return pos, found.reshape(e, n) & (contrast > self.min_contrast), shift_var_px
