@@ -49,11 +49,11 @@ def detector_parameters(refine: Refinement = "edges") -> cv2.aruco.DetectorParam
 class MarkerDetector:
     """Finds markers of one dictionary in BGR or gray images.
 
-    The default refinement, ``edges``, fits lines to each marker's outer edges on a crop around
-    it (:mod:`posedetector.refine`): on rendered webcam-like frames it is several times more
-    accurate than OpenCV's ``APRILTAG`` refinement at about the cost of no refinement (see
-    ``posedetector bench``). Give the camera to :meth:`detect` so edges are fitted where they
-    are straight (undistorted); without it they are fitted in pixels.
+    The default refinement, ``edges``, fits lines to each marker's outer edges, reading only short
+    profiles across them (:mod:`posedetector.refine`): on rendered webcam-like frames it is
+    several times more accurate than OpenCV's ``APRILTAG`` refinement for a fraction of a
+    millisecond per frame (see ``posedetector bench``). Give the camera to :meth:`detect` so edges
+    are fitted where they are straight (undistorted); without it they are fitted in pixels.
     """
 
     def __init__(

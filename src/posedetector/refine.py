@@ -35,6 +35,10 @@ EDGE_SAMPLES = 25
 """Profiles along each edge, spread over its middle 76 % (the corners themselves are blurred)."""
 MAX_HALF_PX = 8.0
 """Longest reach of a profile either side of an edge, px."""
+MAX_SHARE = 0.2
+"""Most of a neighbouring cell's level that the unmixing will take out of a cell's (cells about as
+narrow as the blur is wide). Undoing the mixing amplifies noise by up to 1 / (1 - 3.41 share), and
+without bound as the share nears 0.29."""
 CONTOUR_INSET_PX = 0.5
 """OpenCV's unrefined edges run through the centres of the border's outermost dark pixels, about
 half a pixel inside the true edges: the search starts this far further out."""
@@ -48,7 +52,9 @@ _SEGMENTS = np.arange(PROFILE_SAMPLES - 1)
 _HALF_CELLS = np.array([-3.0, -1.0, 1.0, 3.0])
 """Middles of the code bit, border, quiet zone and background cells round an edge, in half cells."""
 _BILINEAR_VARIANCE = 1.0 / 6.0
-"""px²: bilinear interpolation between pixels blurs a profile by this much, on average over phases."""
+"""px²: bilinear interpolation between pixels blurs the levels read between pixels by this much (on
+average over phases) beyond the blur the edge's slope shows. Measured: without it, corners on small
+cells stay 0.03 px inwards on a dark background and outwards on a light one."""
 _SQRT_2PI = math.sqrt(2.0 * math.pi)
 _T = np.concatenate([[0.0], np.linspace(0.12, 0.88, EDGE_SAMPLES)])[None, None, :, None]
 _SPAN = 0.76  # of each edge's length, covered by its profiles
@@ -217,6 +223,7 @@ class EdgeRefiner:
 
     def __init__(self, camera: CameraModel | None, min_contrast: float = 20.0) -> None:
         self.camera = camera
+        self._aspect = camera.fy / camera.fx if camera is not None else 1.0
         self.min_contrast = min_contrast
         """Grey levels between the black border and the quiet zone below which a profile is unused."""
 
@@ -256,15 +263,14 @@ class EdgeRefiner:
         # A corner that jumped means the edges were not what we thought: keep the caller's corners.
         jump = np.abs(refined - corners).max(axis=(1, 2))
         valid = ok & (cell_px >= 2.0) & np.isfinite(jump) & (jump <= np.maximum(2.0, cell_px))
-        scale = self.camera.fx if self.camera is not None else 1.0  # normalized → px
-        return [(refined[k], cov[k] * scale**2) if valid[k] else None for k in range(len(corners))]
+        return [(refined[k], cov[k]) if valid[k] else None for k in range(len(corners))]
 
     def _refine_once(
         self, gray: np.ndarray, und: np.ndarray, cells: int
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """All edges of all markers: undistorted corners (K, 4, 2) in and out.
 
-        Also returns which markers succeeded and their corners' covariance (K, 8, 8), in ``und``'s units.
+        Also returns which markers succeeded and their corners' covariance (K, 8, 8), px².
         """
         k_markers, n, m = len(und), EDGE_SAMPLES, PROFILE_SAMPLES
         e = 4 * k_markers
@@ -320,6 +326,9 @@ class EdgeRefiner:
             var_offset.reshape(k_markers, 4),
             var_angle.reshape(k_markers, 4),
         )
+        # To px² with the local scale of the image round each marker (the distortion's included).
+        to_px = np.tile([1.0, self._aspect], 4)[None, :] * px_per_und.mean(axis=(1, 2))[:, None]  # (K, 8)
+        cov = cov * to_px[:, :, None] * to_px[:, None, :]
         return np.where(ok[:, None, None], new_und, und), ok, cov
 
     def _edge_offsets(
@@ -382,12 +391,15 @@ class EdgeRefiner:
             contrast = clean[:, 2, 0] - clean[:, 1, 0]
             blur = np.maximum(contrast / (np.maximum(steepest, 1e-6) * _SQRT_2PI), 0.1)
             z = cell / (2.0 * math.sqrt(2.0) * np.sqrt(blur**2 + _BILINEAR_VARIANCE))
-            share = np.minimum([0.5 * math.erfc(v) for v in z.tolist()], 0.3)
+            share = np.minimum([0.5 * math.erfc(v) for v in z.tolist()], MAX_SHARE)
         clean = _unmix(read, share)[:, 1:3].transpose(1, 0, 2)  # (2, E, n): border, quiet zone
         b, w = _median_rows(clean)
         level = np.repeat((b + w) / 2.0, n)
         # The half-way level's own error, common to the whole edge (a median's: 1.25 σ / √n).
-        level_var = (1.25**2 / 4.0) * clean.var(axis=2).sum(axis=0) / independent
+        used = np.maximum(f.sum(axis=1), 1)
+        mean = (clean * f).sum(axis=2, keepdims=True) / used[:, None]
+        spread = (((clean - mean) ** 2) * f).sum(axis=2) / used  # (2, E): over the profiles that crossed
+        level_var = (1.25**2 / 4.0) * spread.sum(axis=0) / independent
         shift_var_px = level_var / np.maximum(steepest, 1e-6) ** 2  # (E,)
         seg, ok, u = crossing(level, seg.astype(np.float64))
         found &= ok
