@@ -223,7 +223,7 @@ class EdgeRefiner:
 
     def __init__(self, camera: CameraModel | None, min_contrast: float = 20.0) -> None:
         self.camera = camera
-        self._aspect = camera.fy / camera.fx if camera is not None else 1.0
+        self._xy_scale = np.tile([1.0, camera.fy / camera.fx if camera is not None else 1.0], 4)[None, :]
         self.min_contrast = min_contrast
         """Grey levels between the black border and the quiet zone below which a profile is unused."""
 
@@ -327,7 +327,7 @@ class EdgeRefiner:
             var_angle.reshape(k_markers, 4),
         )
         # To px² with the local scale of the image round each marker (the distortion's included).
-        to_px = np.tile([1.0, self._aspect], 4)[None, :] * px_per_und.mean(axis=(1, 2))[:, None]  # (K, 8)
+        to_px = self._xy_scale * px_per_und.mean(axis=(1, 2))[:, None]  # (K, 8)
         cov = cov * to_px[:, :, None] * to_px[:, None, :]
         return np.where(ok[:, None, None], new_und, und), ok, cov
 
