@@ -179,16 +179,17 @@ def translation_sigma_mm(
     obj = marker_object_points(side_mm)
     _, jac = cv2.projectPoints(obj, rvec, tvec_mm, camera.camera_matrix, camera.dist_coeffs)
     jp = jac[:, :6]  # d(corners)/d(rvec, tvec)
-    try:
-        jtj_inv = np.linalg.inv(jp.T @ jp)  # a tenth of pinv's cost; singular only for a degenerate view
-    except np.linalg.LinAlgError:
-        jtj_inv = np.linalg.pinv(jp.T @ jp)
-    a = jtj_inv @ jp.T
+    jtj = jp.T @ jp
+    ok, jtj_inv = cv2.invert(jtj, flags=cv2.DECOMP_CHOLESKY)  # a few µs; numpy's inv costs ~25
+    if not ok:  # a degenerate view
+        jtj_inv = np.linalg.pinv(jtj)
+    a = (jtj_inv @ jp.T)[3:6]  # translation rows of (JᵀJ)⁻¹Jᵀ
     noise = np.asarray(corner_noise_px, dtype=np.float64)
-    cov = a @ noise @ a.T if noise.ndim == 2 else float(noise) ** 2 * jtj_inv
+    cov = a @ noise @ a.T if noise.ndim == 2 else float(noise) ** 2 * jtj_inv[3:6, 3:6]
     std = intrinsics_std(camera)
     if std is not None:
         # Columns after rvec, tvec: fx, fy, cx, cy, then the distortion coefficients.
         jk = jac[:, 6 : 6 + min(std.size, jac.shape[1] - 6)]
-        cov = cov + a @ jk @ np.diag(std[: jk.shape[1]] ** 2) @ jk.T @ a.T
-    return np.sqrt(np.clip(np.diag(cov)[3:6], 0.0, None))
+        ak = a @ jk
+        cov = cov + (ak * std[: jk.shape[1]] ** 2) @ ak.T
+    return np.sqrt(np.maximum(np.diag(cov), 0.0))

@@ -162,17 +162,24 @@ def _corner_covariance(
     prev_n = normal[:, _PREV]
     det = prev_n[..., 0] * normal[..., 1] - prev_n[..., 1] * normal[..., 0]  # (K, 4)
     det = np.where(np.abs(det) > 1e-12, det, 1e-12)[..., None]
-    # M⁻¹'s columns: how corner k moves per unit movement of line k-1, and of line k.
-    by_prev, by_this = _perp(normal) / det, -_perp(prev_n) / det  # (K, 4, 2)
+    # M⁻¹'s columns: how corner k moves per unit movement of line k-1 (u), and of line k (v).
+    u, v = _perp(normal) / det, -_perp(prev_n) / det  # (K, 4, 2)
     direction = -_perp(normal)  # along each line (any consistent sign)
-    t_prev = ((corners - centroid[:, _PREV]) * direction[:, _PREV]).sum(axis=2)[..., None]
-    t_this = ((corners - centroid) * direction).sum(axis=2)[..., None]
-    jac = np.zeros((k_markers, 4, 4, 2, 2))  # [corner k, line j, corner x/y, offset/angle]
-    jac[:, _CORNERS, _PREV] = np.stack([by_prev, by_prev * t_prev], axis=3)
-    jac[:, _CORNERS, _CORNERS] = np.stack([by_this, by_this * t_this], axis=3)
-    jac = jac.transpose(0, 1, 3, 2, 4).reshape(k_markers, 8, 8)
-    var = np.stack([var_offset, var_angle], axis=2).reshape(k_markers, 1, 8)
-    return (jac * var) @ jac.transpose(0, 2, 1)
+    t_prev = ((corners - centroid[:, _PREV]) * direction[:, _PREV]).sum(axis=2)  # corner k on line k-1
+    t_this = ((corners - centroid) * direction).sum(axis=2)  # corner k on line k
+    own_prev = var_offset[:, _PREV] + t_prev**2 * var_angle[:, _PREV]
+    own_this = var_offset + t_this**2 * var_angle
+    shared = var_offset + t_this * t_prev[:, _NEXT] * var_angle  # line k, seen from corners k and k+1
+    diag = u[..., :, None] * u[..., None, :] * own_prev[..., None, None]
+    diag += v[..., :, None] * v[..., None, :] * own_this[..., None, None]
+    off = v[..., :, None] * u[:, _NEXT, None, :] * shared[..., None, None]  # (K, 4, 2, 2): corners k, k+1
+    cov = np.zeros((k_markers, 8, 8))
+    for k in range(4):
+        a, b = 2 * k, 2 * ((k + 1) % 4)
+        cov[:, a : a + 2, a : a + 2] = diag[:, k]
+        cov[:, a : a + 2, b : b + 2] = off[:, k]
+        cov[:, b : b + 2, a : a + 2] = off[:, k].transpose(0, 2, 1)
+    return cov
 
 
 def _bilinear(gray: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -208,10 +215,14 @@ def _intersect_adjacent(normal: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, 
 
 
 def _expand(corners: np.ndarray, px: float) -> np.ndarray:
-    """Corners (K, 4, 2) of the quadrilaterals whose edges lie ``px`` outside those of ``corners``."""
+    """Corners (K, 4, 2) of the quadrilaterals whose edges lie ``px`` outside those of ``corners``.
+
+    Two lines with unit normals n1, n2 each moved d along their normal meet d (n1 + n2) / (1 + n1·n2)
+    from where they met (convex corners: n1·n2 > -1).
+    """
     normal = _unit(_perp(corners[:, _NEXT] - corners))
-    out, ok = _intersect_adjacent(normal, (normal * corners).sum(axis=2) + px)
-    return np.where(ok[:, None, None], out, corners)
+    prev = normal[:, _PREV]
+    return corners + px * (prev + normal) / (1.0 + (prev * normal).sum(axis=2, keepdims=True))
 
 
 class EdgeRefiner:
@@ -371,8 +382,8 @@ class EdgeRefiner:
 
         # First the crossing nearest the expected edge, of the level half-way between those read
         # half a cell either side of it.
-        black, white = at(_HALF_CELLS[1:3, None] * half_cell).reshape(2, e, n)
-        level = np.repeat(_median_rows(np.stack([black, white])).sum(axis=0), n) / 2
+        border_and_quiet = at(_HALF_CELLS[1:3, None] * half_cell).reshape(2, e, n)
+        level = np.repeat(_median_rows(border_and_quiet).sum(axis=0), n) / 2
         seg, found, u = crossing(level, np.full(e * n, (m - 2) / 2))  # the middle: the expected edge
         pos = np.where(found, s0 + (seg + u) * h, 0.0)
         i = base + seg
