@@ -67,6 +67,7 @@ class MarkerDetector:
             raise ValueError(f"unknown refinement {refine!r}")
         self.refine = refine
         self._cells = dictionaries.info(self.dictionary).bits + 2
+        self._refiner: EdgeRefiner | None = None  # made for the camera of the last frame
         self._detector = cv2.aruco.ArucoDetector(
             dictionaries.get_dictionary(self.dictionary), params or detector_parameters(refine)
         )
@@ -93,7 +94,9 @@ class MarkerDetector:
         pts = [c for _, c in found]
         covs: list[np.ndarray | None] = [None] * len(pts)
         if self.refine == "edges":
-            for k, r in enumerate(EdgeRefiner(camera).refine_many(gray, pts, self._cells)):
+            if self._refiner is None or self._refiner.camera is not camera:
+                self._refiner = EdgeRefiner(camera)
+            for k, r in enumerate(self._refiner.refine_many(gray, pts, self._cells)):
                 if r is not None:
                     pts[k], covs[k] = r
         return [Detection(i, p, cov) for (i, _), p, cov in zip(found, pts, covs, strict=True)]
