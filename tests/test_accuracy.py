@@ -6,6 +6,8 @@ them on a cluttered background (``posedetector.evaluation``, the same as ``posed
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -13,6 +15,7 @@ from posedetector.bench import pipeline_method
 from posedetector.evaluation import AccuracyStats, accuracy_frames, clutter_frames, evaluate, plain_opencv
 from posedetector.pipeline import PosePipeline
 from posedetector.pose import marker_object_points
+from posedetector.refine import EdgeRefiner
 from posedetector.settings import TagSettings
 from posedetector.sim.effects import Effects, apply_camera, to_uint8
 from posedetector.sim.renderer import Placement, Renderer
@@ -111,3 +114,26 @@ def test_refinement_never_worse_than_unrefined_corners(frames_720p) -> None:
             if i in a and i in b and np.linalg.norm(a[i] - tv) > np.linalg.norm(b[i] - tv) + 1.0:
                 worse += 1
     assert worse <= 1
+
+
+def test_refiner_gives_up_on_quadrilaterals_it_cannot_measure() -> None:
+    # Degenerate, non-finite, too small or outside the image: None for those, the good one refined.
+    cam = default_camera(640, 480)
+    t = np.array([0.0, 0.0, 400.0])
+    radiance = Renderer(cam, 3).render(
+        [Placement(MarkerTarget("DICT_6X6_250", 3, 50.0), matrix_to_rvec(FACING_CAMERA), t)], 0.5
+    )
+    img = to_uint8(apply_camera(radiance, Effects(0.9, 0.01, 0.0, 0.0, False), np.random.default_rng(0)))
+    true_px = cam.project(marker_object_points(50.0), matrix_to_rvec(FACING_CAMERA), t)
+    square = np.array([[100.0, 100.0], [140.0, 100.0], [140.0, 140.0], [100.0, 140.0]])
+    bad = [
+        np.array([[100.0, 100.0], [100.0, 100.0], [140.0, 140.0], [100.0, 140.0]]),
+        np.where(np.eye(4, 2, dtype=bool), np.nan, square),
+        square * 0.05 + 300.0,
+        square + [620.0, 0.0],
+    ]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no NaN arithmetic on the way
+        out = EdgeRefiner(cam).refine_many(img, [*bad, true_px.round()], 8)
+    assert out[:4] == [None] * 4
+    assert out[4] is not None and np.abs(out[4][0] - true_px).max() < 0.1

@@ -267,14 +267,23 @@ class EdgeRefiner:
             return []
         gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
         corners = np.stack([np.asarray(c, dtype=np.float64).reshape(4, 2) for c in corners_px])  # (K, 4, 2)
-        side = corners[:, _NEXT] - corners
-        cell_px = np.sqrt((side * side).sum(axis=2)).mean(axis=1) / cells  # (K,)
+        side = np.sqrt(((corners[:, _NEXT] - corners) ** 2).sum(axis=2))  # (K, 4) px
+        cell_px = side.mean(axis=1) / cells
+        # Cells under 2 px cannot be measured; a degenerate quadrilateral not at all.
+        usable = np.flatnonzero(np.isfinite(side).all(axis=1) & (side.min(axis=1) >= 2.0) & (cell_px >= 2.0))
+        out: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(corners)
+        if not len(usable):
+            return out
+        corners, cell_px = corners[usable], cell_px[usable]
         und, ok, cov = self._refine_once(gray, self._undistort(_expand(corners, CONTOUR_INSET_PX)), cells)
         refined = self._distort(und)
         # A corner that jumped means the edges were not what we thought: keep the caller's corners.
         jump = np.abs(refined - corners).max(axis=(1, 2))
-        valid = ok & (cell_px >= 2.0) & np.isfinite(jump) & (jump <= np.maximum(2.0, cell_px))
-        return [(refined[k], cov[k]) if valid[k] else None for k in range(len(corners))]
+        valid = ok & np.isfinite(jump) & (jump <= np.maximum(2.0, cell_px))
+        for j, k in enumerate(usable):
+            if valid[j]:
+                out[k] = (refined[j], cov[j])
+        return out
 
     def _refine_once(
         self, gray: np.ndarray, und: np.ndarray, cells: int
