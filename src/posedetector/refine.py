@@ -58,7 +58,6 @@ cells stay 0.03 px inwards on a dark background and outwards on a light one."""
 _SQRT_2PI = math.sqrt(2.0 * math.pi)
 _T = np.concatenate([[0.0], np.linspace(0.12, 0.88, EDGE_SAMPLES)])[None, None, :, None]
 _SPAN = 0.76  # of each edge's length, covered by its profiles
-_CORNERS = np.arange(4)
 _NEXT = np.array([1, 2, 3, 0])
 _PREV = np.array([3, 0, 1, 2])
 _OPPOSITE = np.array([2, 3, 0, 1])
@@ -333,6 +332,7 @@ class EdgeRefiner:
         normal_l, c_l = normal_l.reshape(k_markers, 4, 2), c_l.reshape(k_markers, 4)
         new_und, ok = _intersect_adjacent(normal_l, c_l)
         ok &= enough
+        new_und = np.where(ok[:, None, None], new_und, und)
         # Each line is uncertain in its offset at the centroid (scatter of its points, and the error
         # of the level they were found at) and in its direction.
         independent = np.maximum(np.minimum(count, independent), 2.0)
@@ -340,7 +340,7 @@ class EdgeRefiner:
         var_offset = rms**2 / independent + shift_var_px * und_per_px**2
         var_angle = rms**2 / np.maximum(spread * independent / np.maximum(count, 1), 1e-300)
         cov = _corner_covariance(
-            np.where(ok[:, None, None], new_und, und),
+            new_und,
             normal_l,
             centroid.reshape(k_markers, 4, 2),
             var_offset.reshape(k_markers, 4),
@@ -349,7 +349,7 @@ class EdgeRefiner:
         # To px² with the local scale of the image round each marker (the distortion's included).
         to_px = self._xy_scale * px_per_und.mean(axis=(1, 2))[:, None]  # (K, 8)
         cov = cov * to_px[:, :, None] * to_px[:, None, :]
-        return np.where(ok[:, None, None], new_und, und), ok, cov
+        return new_und, ok, cov
 
     def _edge_offsets(
         self, prof: np.ndarray, s: np.ndarray, cell: np.ndarray, independent: np.ndarray
