@@ -26,9 +26,13 @@ from posedetector.evaluation import (
 from posedetector.markers import Refinement
 from posedetector.pipeline import PosePipeline
 from posedetector.pose import solve_marker_pose
+from posedetector.precision import PoseMethod, PoseSpread, cramer_rao, observed_spread
 from posedetector.settings import RESOLUTIONS, TagSettings
 from posedetector.sim.effects import Effects
+from posedetector.sim.scene import FACING_CAMERA, default_camera
+from posedetector.sim.targets import MarkerTarget
 from posedetector.sources.base import Frame
+from posedetector.transforms import matrix_to_rvec, rot_x
 
 
 def pipeline_method(pipeline: PosePipeline) -> Method:
@@ -261,3 +265,82 @@ def tracking_speed(n_frames: int = 90, rounds: int = 3) -> tuple[float, float, i
             if tracking:
                 searches = pipe.detector.full_searches  # type: ignore[attr-defined]
     return statistics.median(t_full), statistics.median(t_track), searches
+
+
+@dataclass(frozen=True)
+class EfficiencyCase:
+    resolution: str
+    tvec_mm: tuple[float, float, float]
+    tilt_deg: float
+    effects: Effects
+
+    @property
+    def name(self) -> str:
+        blur = "" if self.effects.blur_sigma_px == 0.9 else f", blur {self.effects.blur_sigma_px:g} px"
+        return f"{self.resolution}, {self.tvec_mm[2]:.0f} mm, {self.tilt_deg:.0f} deg{blur}"
+
+
+_WEBCAM = Effects(blur_sigma_px=0.9, noise_sigma=0.015, shot_noise=0.012, lighting=0.0, clutter=False)
+EFFICIENCY_CASES = [
+    EfficiencyCase("480p", (20.0, 10.0, 900.0), 30.0, _WEBCAM),
+    EfficiencyCase("480p", (-40.0, 20.0, 500.0), 45.0, _WEBCAM),
+    EfficiencyCase("720p", (30.0, 20.0, 400.0), 20.0, _WEBCAM),
+    EfficiencyCase("720p", (100.0, -50.0, 800.0), 40.0, Effects(1.5, 0.04, 0.02, 0.0, False)),
+    EfficiencyCase("1080p", (-50.0, 10.0, 300.0), 10.0, _WEBCAM),
+]
+
+
+@dataclass
+class EfficiencyRow:
+    case: str
+    method: str
+    bound: PoseSpread
+    spread: PoseSpread
+    posed: int
+    draws: int
+
+
+def single_marker(method: Method, marker_id: int) -> PoseMethod:
+    """``method``'s pose of marker ``marker_id`` alone, or None when it did not find it."""
+
+    def one(image: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        found = [(rv, tv) for i, rv, tv in method(image) if i == marker_id]
+        return found[0] if found else None
+
+    return one
+
+
+def efficiency(draws: int, progress: Callable[[str], None]) -> list[EfficiencyRow]:
+    """Scatter of one still 50 mm marker over frames with fresh noise, beside the Cramér–Rao bound."""
+    rows = []
+    for case in EFFICIENCY_CASES:
+        progress(f"precision: {case.name}")
+        width, height = RESOLUTIONS[case.resolution]
+        camera = default_camera(width, height)
+        target = MarkerTarget("DICT_6X6_250", 3, 50.0)
+        rvec = matrix_to_rvec(rot_x(case.tilt_deg) @ FACING_CAMERA)
+        tvec = np.array(case.tvec_mm)
+        bound = cramer_rao(camera, target, rvec, tvec, case.effects)
+        methods = {
+            "posedetector": pipeline_method(PosePipeline(camera, TagSettings("DICT_6X6_250", 50.0))),
+            "OpenCV APRILTAG": plain_opencv(camera, "DICT_6X6_250", 50.0, "apriltag"),
+        }
+        for name, method in methods.items():
+            one = single_marker(method, target.marker_id)
+            spread, posed = observed_spread(one, camera, target, rvec, tvec, case.effects, draws)
+            rows.append(EfficiencyRow(case.name, name, bound, spread, posed, draws))
+    return rows
+
+
+def format_efficiency(rows: list[EfficiencyRow]) -> str:
+    lines = [
+        "| view | method | posed | σz bound mm | σz mm | × bound | σ rot bound deg | σ rot deg | × bound |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r.case} | {r.method} | {r.posed}/{r.draws} | {r.bound.t_mm[2]:.3f} | {r.spread.t_mm[2]:.3f} "
+            f"| {r.spread.t_mm[2] / r.bound.t_mm[2]:.1f} | {r.bound.rot_total_deg:.3f} "
+            f"| {r.spread.rot_total_deg:.3f} | {r.spread.rot_total_deg / r.bound.rot_total_deg:.1f} |"
+        )
+    return "\n".join(lines)

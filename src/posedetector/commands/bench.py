@@ -20,6 +20,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     what = p.add_mutually_exclusive_group()
     what.add_argument("--accuracy", action="store_true", help="only the accuracy tables")
     what.add_argument("--speed", action="store_true", help="only the speed tables")
+    what.add_argument(
+        "--efficiency",
+        action="store_true",
+        help="only the precision table: scatter of a still marker over fresh noise against the "
+        "Cramér-Rao bound (the least any method can scatter)",
+    )
+    p.add_argument(
+        "--draws", type=int, default=40, help="noisy frames per view for --efficiency (default 40)"
+    )
     p.set_defaults(func=run)
 
 
@@ -30,12 +39,22 @@ def run(args: argparse.Namespace) -> int:
     for r in resolutions:
         if r not in RESOLUTIONS:
             raise InputError(f"unknown resolution {r!r}: choose from {', '.join(RESOLUTIONS)}")
-    if args.frames < 1 or args.repeat < 1 or args.accuracy_frames < 0:
-        raise InputError("--frames and --repeat must be at least 1, --accuracy-frames at least 0")
+    if args.frames < 1 or args.repeat < 1 or args.accuracy_frames < 0 or args.draws < 2:
+        raise InputError(
+            "--frames and --repeat must be at least 1, --accuracy-frames at least 0, --draws at least 2"
+        )
 
     def progress(msg: str) -> None:
         print(f"  {msg}", file=sys.stderr, flush=True)
 
+    if args.efficiency:
+        eff = bench.efficiency(args.draws, progress)
+        print(
+            f"\nPrecision: one still 50 mm marker, {args.draws} frames with fresh noise per view; "
+            "standard deviations beside the Cramér-Rao bound for one frame"
+        )
+        print(bench.format_efficiency(eff))
+        return 0
     if not args.accuracy:
         rows = bench.speed(resolutions, args.frames, args.repeat, ["none", "subpix", "edges"], progress)
         print(

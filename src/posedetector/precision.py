@@ -1,0 +1,142 @@
+"""How precise a pose from one frame can be, and how close a method comes to it.
+
+The Cramér–Rao bound: no unbiased estimator of a marker's pose from one image can scatter less
+than ``inverse(Fisher information)``, where the information adds up, over every pixel, how much
+the pixel's expected grey level changes with each pose parameter against that pixel's noise.
+The expected image comes from the renderer (the same optics as the benchmark frames, without
+noise), its derivatives from central differences. Rotations are small turns about the camera's
+x, y, z axes (rad); translations are the marker's origin in the camera frame (mm).
+
+Assumes no clipping: pixels pushed past white or black by noise would carry less information.
+Used by ``posedetector bench --efficiency`` and the tests.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from posedetector.camera_model import CameraModel
+from posedetector.sim.effects import Effects, apply_camera, to_uint8
+from posedetector.sim.renderer import Placement, Renderer
+from posedetector.sim.targets import Target
+from posedetector.transforms import matrix_to_rvec, rvec_to_matrix
+
+# A pose method maps an image to marker2cam (rvec rad, tvec mm) of the one marker in view, or None.
+PoseMethod = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray] | None]
+
+_QUANTIZATION_VAR = (1.0 / 255.0) ** 2 / 12.0
+"""Variance an 8-bit image adds by rounding, in full-scale units."""
+
+
+@dataclass(frozen=True)
+class PoseSpread:
+    """Standard deviations of a pose: rotation about the camera axes (deg), translation (mm)."""
+
+    rot_deg: np.ndarray
+    t_mm: np.ndarray
+
+    @property
+    def rot_total_deg(self) -> float:
+        return float(np.sqrt((self.rot_deg**2).sum()))
+
+
+def _perturbed(rvec: np.ndarray, tvec_mm: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The pose turned by d[:3] rad about the camera axes (about the marker's origin) and moved by
+    d[3:] mm."""
+    turn = rvec_to_matrix(d[:3])
+    return matrix_to_rvec(turn @ rvec_to_matrix(rvec)), tvec_mm + d[3:]
+
+
+def pose_information(
+    camera: CameraModel,
+    target: Target,
+    rvec: np.ndarray,
+    tvec_mm: np.ndarray,
+    effects: Effects,
+    background: float = 0.6,
+    supersample: int = 6,
+) -> np.ndarray:
+    """(6, 6) Fisher information of (turn about x, y, z in rad; x, y, z in mm) from one frame.
+
+    The steps of the central differences move edges by about a quarter of a pixel: small enough
+    for blurred edges to change linearly, large enough that the supersampled coverage of a
+    pixel changes smoothly.
+    """
+    rvec = np.asarray(rvec, np.float64).reshape(3)
+    tvec_mm = np.asarray(tvec_mm, np.float64).reshape(3)
+    renderer = Renderer(camera, supersample)
+    size_mm = float(np.ptp(target.outline_mm(), axis=0).max())
+    z = float(tvec_mm[2])
+    lateral_mm = 0.25 * z / camera.fx  # a quarter pixel sideways
+    steps = np.array(
+        [0.5 / (camera.fx * size_mm / z)] * 3  # the pattern's rim moves a quarter pixel
+        + [lateral_mm, lateral_mm, 0.5 * z / (camera.fx * size_mm / z)]
+    )
+
+    def expected(d: np.ndarray) -> np.ndarray:
+        rv, tv = _perturbed(rvec, tvec_mm, d)
+        img = renderer.render([Placement(target, rv, tv)], background)
+        return apply_camera(
+            img, Effects(effects.blur_sigma_px, 0.0, 0.0, 0.0, False), np.random.default_rng(0)
+        )
+
+    mean = expected(np.zeros(6)).astype(np.float64)
+    sigma = effects.noise_sigma + effects.shot_noise * np.sqrt(np.clip(mean, 0.0, 1.0))
+    weight = 1.0 / (sigma**2 + _QUANTIZATION_VAR)
+    grads = []
+    for k in range(6):
+        d = np.zeros(6)
+        d[k] = steps[k]
+        grads.append(((expected(d).astype(np.float64) - expected(-d)) / (2.0 * steps[k])).ravel())
+    jac = np.stack(grads, axis=1)  # (pixels, 6)
+    return (jac * weight.ravel()[:, None]).T @ jac
+
+
+def cramer_rao(
+    camera: CameraModel,
+    target: Target,
+    rvec: np.ndarray,
+    tvec_mm: np.ndarray,
+    effects: Effects,
+    background: float = 0.6,
+) -> PoseSpread:
+    """The smallest standard deviations any unbiased estimator of the pose can reach from one frame."""
+    cov = np.linalg.inv(pose_information(camera, target, rvec, tvec_mm, effects, background))
+    sd = np.sqrt(np.diag(cov))
+    return PoseSpread(np.degrees(sd[:3]), sd[3:])
+
+
+def observed_spread(
+    method: PoseMethod,
+    camera: CameraModel,
+    target: Target,
+    rvec: np.ndarray,
+    tvec_mm: np.ndarray,
+    effects: Effects,
+    draws: int,
+    background: float = 0.6,
+    seed: int = 0,
+) -> tuple[PoseSpread, int]:
+    """Standard deviations of ``method``'s poses over ``draws`` frames of the same still view,
+    each with fresh noise; and how many frames gave a pose."""
+    rvec = np.asarray(rvec, np.float64).reshape(3)
+    tvec_mm = np.asarray(tvec_mm, np.float64).reshape(3)
+    radiance = Renderer(camera, 4).render([Placement(target, rvec, tvec_mm)], background)
+    rng = np.random.default_rng(seed)
+    r_true = rvec_to_matrix(rvec)
+    turns, moves = [], []
+    for _ in range(draws):
+        pose = method(to_uint8(apply_camera(radiance, effects, rng)))
+        if pose is None:
+            continue
+        rv, tv = pose
+        # The error as a turn about the camera axes, like the bound's parameters.
+        turns.append(cv2.Rodrigues(rvec_to_matrix(np.asarray(rv).reshape(3)) @ r_true.T)[0].ravel())
+        moves.append(np.asarray(tv, np.float64).reshape(3))
+    if len(moves) < 2:
+        return PoseSpread(np.full(3, np.nan), np.full(3, np.nan)), len(moves)
+    return PoseSpread(np.degrees(np.std(turns, axis=0)), np.std(moves, axis=0)), len(moves)

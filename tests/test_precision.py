@@ -1,0 +1,63 @@
+"""The Cramér-Rao bound that ``posedetector bench --efficiency`` compares against.
+
+It is the least any unbiased method can scatter, so real methods must land above it, and it
+must follow the noise the way Fisher information does.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from posedetector.bench import pipeline_method, single_marker
+from posedetector.evaluation import plain_opencv
+from posedetector.pipeline import PosePipeline
+from posedetector.precision import cramer_rao, observed_spread
+from posedetector.settings import TagSettings
+from posedetector.sim.effects import Effects
+from posedetector.sim.scene import FACING_CAMERA, default_camera
+from posedetector.sim.targets import MarkerTarget
+from posedetector.transforms import matrix_to_rvec, rot_x
+
+CAMERA = default_camera(640, 480)
+TARGET = MarkerTarget("DICT_6X6_250", 3, 50.0)
+RVEC = matrix_to_rvec(rot_x(45.0) @ FACING_CAMERA)
+TVEC = np.array([-40.0, 20.0, 500.0])
+WEBCAM = Effects(0.9, 0.015, 0.012, 0.0, False)
+
+
+@pytest.fixture(scope="module")
+def bound():
+    return cramer_rao(CAMERA, TARGET, RVEC, TVEC, WEBCAM)
+
+
+@pytest.mark.parametrize("name", ["posedetector", "opencv-apriltag"])
+def test_real_methods_scatter_more_than_the_bound(bound, name: str) -> None:
+    if name == "posedetector":
+        method = pipeline_method(PosePipeline(CAMERA, TagSettings("DICT_6X6_250", 50.0)))
+    else:
+        method = plain_opencv(CAMERA, "DICT_6X6_250", 50.0, "apriltag")
+    spread, posed = observed_spread(
+        single_marker(method, TARGET.marker_id), CAMERA, TARGET, RVEC, TVEC, WEBCAM, draws=24
+    )
+    assert posed == 24
+    assert np.all(spread.t_mm > bound.t_mm)
+    assert spread.rot_total_deg > bound.rot_total_deg
+    # Not vacuous: the bound is within reach of real methods (ours is 1.5-3x it, APRILTAG 4-6x).
+    assert spread.t_mm[2] < 10.0 * bound.t_mm[2]
+
+
+def test_bound_follows_the_noise(bound) -> None:
+    noisier = Effects(0.9, 0.030, 0.024, 0.0, False)
+    doubled = cramer_rao(CAMERA, TARGET, RVEC, TVEC, noisier)
+    # Twice the noise, half the information per pixel: twice the spread (8-bit rounding aside).
+    np.testing.assert_allclose(doubled.t_mm / bound.t_mm, 2.0, rtol=0.03)
+    np.testing.assert_allclose(doubled.rot_deg / bound.rot_deg, 2.0, rtol=0.03)
+
+
+def test_bound_grows_with_distance(bound) -> None:
+    # Twice as far, the marker covers a quarter of the pixels and each pixel of it is twice the size:
+    # the depth spread grows much faster than the distance.
+    far = cramer_rao(CAMERA, TARGET, RVEC, TVEC * 2.0, WEBCAM)
+    assert far.t_mm[2] > 4.0 * bound.t_mm[2]
+    assert far.rot_total_deg > 2.0 * bound.rot_total_deg
