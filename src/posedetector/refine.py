@@ -22,6 +22,7 @@ processed together in one pass, so the per-call cost of numpy is paid once per f
 
 from __future__ import annotations
 
+import functools
 import math
 
 import cv2
@@ -32,7 +33,10 @@ from posedetector.camera_model import CameraModel
 PROFILE_SAMPLES = 21
 """Samples across each edge, from -half to +half."""
 EDGE_SAMPLES = 25
-"""Profiles along each edge, spread over its middle 76 % (the corners themselves are blurred)."""
+"""Fewest profiles along each edge, spread over its middle 76 % (the corners themselves are blurred)."""
+MAX_EDGE_SAMPLES = 49
+"""Most profiles along each edge: long edges get one per PROFILE_SPACING_PX, up to this many."""
+PROFILE_SPACING_PX = 2.0
 MAX_HALF_PX = 8.0
 """Longest reach of a profile either side of an edge, px."""
 MAX_SHARE = 0.2
@@ -56,8 +60,15 @@ _BILINEAR_VARIANCE = 1.0 / 6.0
 average over phases) beyond the blur the edge's slope shows. Measured: without it, corners on small
 cells stay 0.03 px inwards on a dark background and outwards on a light one."""
 _SQRT_2PI = math.sqrt(2.0 * math.pi)
-_T = np.concatenate([[0.0], np.linspace(0.12, 0.88, EDGE_SAMPLES)])[None, None, :, None]
 _SPAN = 0.76  # of each edge's length, covered by its profiles
+
+
+@functools.cache
+def _edge_fractions(n: int) -> np.ndarray:
+    """Where the corner (0) and the n profiles lie along an edge, as fractions of it: (1, 1, n+1, 1)."""
+    return np.concatenate([[0.0], np.linspace(0.12, 0.88, n)])[None, None, :, None]
+
+
 _NEXT = np.array([1, 2, 3, 0])
 _PREV = np.array([3, 0, 1, 2])
 _OPPOSITE = np.array([2, 3, 0, 1])
@@ -274,7 +285,9 @@ class EdgeRefiner:
         if not len(usable):
             return out
         corners, cell_px = corners[usable], cell_px[usable]
-        und, ok, cov = self._refine_once(gray, self._undistort(_expand(corners, CONTOUR_INSET_PX)), cells)
+        longest_px = float(side[usable].max())
+        expanded = self._undistort(_expand(corners, CONTOUR_INSET_PX))
+        und, ok, cov = self._refine_once(gray, expanded, cells, longest_px)
         refined = self._distort(und)
         # A corner that jumped means the edges were not what we thought: keep the caller's corners.
         jump = np.abs(refined - corners).max(axis=(1, 2))
@@ -285,19 +298,23 @@ class EdgeRefiner:
         return out
 
     def _refine_once(
-        self, gray: np.ndarray, und: np.ndarray, cells: int
+        self, gray: np.ndarray, und: np.ndarray, cells: int, longest_px: float
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """All edges of all markers: undistorted corners (K, 4, 2) in and out.
+        """All edges of all markers: undistorted corners (K, 4, 2) in and out; ``longest_px`` is the
+        longest of their edges in the image.
 
         Also returns which markers succeeded and their corners' covariance (K, 8, 8), px².
         """
-        k_markers, n, m = len(und), EDGE_SAMPLES, PROFILE_SAMPLES
+        k_markers, m = len(und), PROFILE_SAMPLES
         e = 4 * k_markers
+        # All edges of a frame share one count of profiles (one array): enough for the longest.
+        n = int(np.clip(round(_SPAN * longest_px / PROFILE_SPACING_PX), EDGE_SAMPLES, MAX_EDGE_SAMPLES))
+        t = _edge_fractions(n)
         # Samples on each edge (and the corner itself, t = 0): straight in undistorted space, so
         # curved like the edge in the image. With each, a point a small step out along the straight
         # edge's normal: the profile's direction, and how far a pixel along it goes in straight-line
         # coordinates, so the measured edge points need no (iterative) undistortion.
-        edge_und = und[:, :, None, :] * (1 - _T) + und[:, _NEXT][:, :, None, :] * _T  # (K, 4, n+1, 2)
+        edge_und = und[:, :, None, :] * (1 - t) + und[:, _NEXT][:, :, None, :] * t  # (K, 4, n+1, 2)
         normal_und = _unit(_perp(und[:, _NEXT] - und))[:, :, None, :]  # (K, 4, 1, 2)
         eps = 1.0 / self.camera.fx if self.camera is not None else 1.0
         px = self._distort(np.concatenate([edge_und, edge_und[:, :, 1:] + eps * normal_und], axis=2))
