@@ -313,17 +313,19 @@ def single_marker(method: Method, marker_id: int) -> PoseMethod:
 def efficiency(draws: int, progress: Callable[[str], None]) -> list[EfficiencyRow]:
     """Scatter of one still 50 mm marker over frames with fresh noise, beside the Cramér–Rao bound."""
     rows = []
+    target = MarkerTarget("DICT_6X6_250", 3, 50.0)
     for case in EFFICIENCY_CASES:
         progress(f"precision: {case.name}")
         width, height = RESOLUTIONS[case.resolution]
         camera = default_camera(width, height)
-        target = MarkerTarget("DICT_6X6_250", 3, 50.0)
         rvec = matrix_to_rvec(rot_x(case.tilt_deg) @ FACING_CAMERA)
         tvec = np.array(case.tvec_mm)
         bound = cramer_rao(camera, target, rvec, tvec, case.effects)
         methods = {
-            "posedetector": pipeline_method(PosePipeline(camera, TagSettings("DICT_6X6_250", 50.0))),
-            "OpenCV APRILTAG": plain_opencv(camera, "DICT_6X6_250", 50.0, "apriltag"),
+            "posedetector": pipeline_method(
+                PosePipeline(camera, TagSettings(target.dictionary, target.side_mm))
+            ),
+            "OpenCV APRILTAG": plain_opencv(camera, target.dictionary, target.side_mm, "apriltag"),
         }
         for name, method in methods.items():
             one = single_marker(method, target.marker_id)
