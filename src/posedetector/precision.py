@@ -14,13 +14,13 @@ Used by ``posedetector bench --efficiency`` and the tests.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
 
 from posedetector.camera_model import CameraModel
-from posedetector.sim.effects import Effects, apply_camera, to_uint8
+from posedetector.sim.effects import Effects, apply_camera, noise_sigma, to_uint8
 from posedetector.sim.renderer import Placement, Renderer
 from posedetector.sim.targets import Target
 from posedetector.transforms import matrix_to_rvec, rvec_to_matrix
@@ -71,27 +71,23 @@ def pose_information(
     renderer = Renderer(camera, supersample)
     size_mm = float(np.ptp(target.outline_mm(), axis=0).max())
     z = float(tvec_mm[2])
+    size_px = camera.fx * size_mm / z
     lateral_mm = 0.25 * z / camera.fx  # a quarter pixel sideways
-    steps = np.array(
-        [0.5 / (camera.fx * size_mm / z)] * 3  # the pattern's rim moves a quarter pixel
-        + [lateral_mm, lateral_mm, 0.5 * z / (camera.fx * size_mm / z)]
-    )
+    # Turns and depth: the pattern's rim (half its size from the centre) moves a quarter pixel.
+    steps = np.array([0.5 / size_px] * 3 + [lateral_mm, lateral_mm, 0.5 * z / size_px])
+    blur_only = replace(effects, noise_sigma=0.0, shot_noise=0.0, lighting=0.0)
 
     def expected(d: np.ndarray) -> np.ndarray:
         rv, tv = _perturbed(rvec, tvec_mm, d)
         img = renderer.render([Placement(target, rv, tv)], background)
-        return apply_camera(
-            img, Effects(effects.blur_sigma_px, 0.0, 0.0, 0.0, False), np.random.default_rng(0)
-        )
+        return apply_camera(img, blur_only, np.random.default_rng(0)).astype(np.float64)
 
-    mean = expected(np.zeros(6)).astype(np.float64)
-    sigma = effects.noise_sigma + effects.shot_noise * np.sqrt(np.clip(mean, 0.0, 1.0))
-    weight = 1.0 / (sigma**2 + _QUANTIZATION_VAR)
+    weight = 1.0 / (noise_sigma(expected(np.zeros(6)), effects) ** 2 + _QUANTIZATION_VAR)
     grads = []
     for k in range(6):
         d = np.zeros(6)
         d[k] = steps[k]
-        grads.append(((expected(d).astype(np.float64) - expected(-d)) / (2.0 * steps[k])).ravel())
+        grads.append(((expected(d) - expected(-d)) / (2.0 * steps[k])).ravel())
     jac = np.stack(grads, axis=1)  # (pixels, 6)
     return (jac * weight.ravel()[:, None]).T @ jac
 

@@ -90,6 +90,11 @@ def clutter_background(width: int, height: int, rng: np.random.Generator) -> np.
     return np.clip(out + texture, 0.0, 1.0).astype(np.float32)
 
 
+def noise_sigma(img: np.ndarray, effects: Effects) -> np.ndarray:
+    """Standard deviation of the sensor noise on a noise-free image ``img`` (full-scale units)."""
+    return effects.noise_sigma + effects.shot_noise * np.sqrt(np.clip(img, 0, 1))
+
+
 def apply_camera(
     radiance: np.ndarray, effects: Effects, rng: np.random.Generator, gain: np.ndarray | None = None
 ) -> np.ndarray:
@@ -98,8 +103,7 @@ def apply_camera(
     if effects.blur_sigma_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), effects.blur_sigma_px)
     if effects.noise_sigma > 0 or effects.shot_noise > 0:
-        sigma = effects.noise_sigma + effects.shot_noise * np.sqrt(np.clip(img, 0, 1))
-        img = img + sigma * rng.standard_normal(img.shape, dtype=np.float32)
+        img = img + noise_sigma(img, effects) * rng.standard_normal(img.shape, dtype=np.float32)
     return np.clip(img, 0.0, 1.0)
 
 
