@@ -12,12 +12,12 @@ import pytest
 from posedetector.bench import pipeline_method, single_marker
 from posedetector.evaluation import plain_opencv
 from posedetector.pipeline import PosePipeline
-from posedetector.precision import cramer_rao, observed_spread
+from posedetector.precision import cramer_rao, observed_spread, pose_information
 from posedetector.settings import TagSettings
 from posedetector.sim.effects import Effects
 from posedetector.sim.scene import FACING_CAMERA, default_camera
 from posedetector.sim.targets import MarkerTarget
-from posedetector.transforms import matrix_to_rvec, rot_x
+from posedetector.transforms import matrix_to_rvec, rot_x, rvec_to_matrix
 
 CAMERA = default_camera(640, 480)
 TARGET = MarkerTarget("DICT_6X6_250", 3, 50.0)
@@ -61,3 +61,25 @@ def test_bound_grows_with_distance(bound) -> None:
     far = cramer_rao(CAMERA, TARGET, RVEC, TVEC * 2.0, WEBCAM)
     assert far.t_mm[2] > 4.0 * bound.t_mm[2]
     assert far.rot_total_deg > 2.0 * bound.rot_total_deg
+
+
+def test_bound_off_axis_is_not_lost_in_finite_differences() -> None:
+    # A move along the line of sight barely changes the image. As a sum of camera-axis moves its
+    # information drowned in their finite-difference errors: a marker 30 degrees off axis got a
+    # range bound 4x smaller than the same marker on axis. Same view, same range: same bound.
+    rvec = matrix_to_rvec(rot_x(20.0) @ FACING_CAMERA)
+    ray = np.array([-0.40, -0.30, 0.87])
+    ray /= np.linalg.norm(ray)
+
+    def range_sd(tvec: np.ndarray) -> float:
+        # The marker turned with the sight line, so the camera sees it the same way.
+        z = np.array([0.0, 0.0, 1.0])
+        axis = np.cross(z, tvec / np.linalg.norm(tvec))
+        sin = min(float(np.linalg.norm(axis)), 1.0)
+        turn = rvec_to_matrix(axis / max(sin, 1e-12) * np.arcsin(sin))
+        info = pose_information(CAMERA, TARGET, matrix_to_rvec(turn @ rvec_to_matrix(rvec)), tvec, WEBCAM)
+        u = np.concatenate([np.zeros(3), tvec / np.linalg.norm(tvec)])
+        return float(np.sqrt(u @ np.linalg.inv(info) @ u))
+
+    on_axis, off_axis = range_sd(np.array([0.0, 0.0, 800.0])), range_sd(800.0 * ray)
+    assert 0.6 < off_axis / on_axis < 1.6

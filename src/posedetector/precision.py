@@ -70,15 +70,19 @@ def pose_information(
     tvec_mm = np.asarray(tvec_mm, np.float64).reshape(3)
     renderer = Renderer(camera, supersample)
     size_mm = float(np.ptp(target.outline_mm(), axis=0).max())
-    z = float(tvec_mm[2])
-    size_px = camera.fx * size_mm / z
-    lateral_mm = 0.25 * z / camera.fx  # a quarter pixel sideways
-    # Turns and depth: the pattern's rim (half its size from the centre) moves a quarter pixel.
-    steps = np.array([0.5 / size_px] * 3 + [lateral_mm, lateral_mm, 0.5 * z / size_px])
+    # Moves are taken across and along the line of sight: a move along it barely changes the image,
+    # and as a sum of large camera-axis moves it would be lost in their finite-difference errors
+    # (off-axis markers got a bound 10x too small).
+    range_mm = float(np.linalg.norm(tvec_mm))
+    sight = _sight_axes(tvec_mm)  # (3, 3): columns across, across, along
+    size_px = camera.fx * size_mm / range_mm
+    lateral_mm = 0.25 * range_mm / camera.fx  # a quarter pixel sideways
+    # Turns and range: the pattern's rim (half its size from the centre) moves a quarter pixel.
+    steps = np.array([0.5 / size_px] * 3 + [lateral_mm, lateral_mm, 0.5 * range_mm / size_px])
     blur_only = replace(effects, noise_sigma=0.0, shot_noise=0.0, lighting=0.0)
 
     def expected(d: np.ndarray) -> np.ndarray:
-        rv, tv = _perturbed(rvec, tvec_mm, d)
+        rv, tv = _perturbed(rvec, tvec_mm, np.concatenate([d[:3], sight @ d[3:]]))
         img = renderer.render([Placement(target, rv, tv)], background)
         return apply_camera(img, blur_only, np.random.default_rng(0)).astype(np.float64)
 
@@ -88,8 +92,21 @@ def pose_information(
         d = np.zeros(6)
         d[k] = steps[k]
         grads.append(((expected(d) - expected(-d)) / (2.0 * steps[k])).ravel())
-    jac = np.stack(grads, axis=1)  # (pixels, 6)
-    return (jac * weight.ravel()[:, None]).T @ jac
+    jac = np.stack(grads, axis=1)  # (pixels, 6): per turn, and per mm across / along the sight line
+    info = (jac * weight.ravel()[:, None]).T @ jac
+    # To camera-axis moves: the sight-line coordinates of a camera move m are sightᵀ m.
+    to_sight = np.eye(6)
+    to_sight[3:, 3:] = sight.T
+    return to_sight.T @ info @ to_sight
+
+
+def _sight_axes(tvec_mm: np.ndarray) -> np.ndarray:
+    """Orthonormal columns: two directions across the line of sight to ``tvec_mm``, then along it."""
+    along = tvec_mm / np.linalg.norm(tvec_mm)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(along[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    across = np.cross(along, helper)
+    across /= np.linalg.norm(across)
+    return np.stack([across, np.cross(along, across), along], axis=1)
 
 
 def cramer_rao(
