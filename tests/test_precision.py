@@ -9,10 +9,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from posedetector.bench import pipeline_method, single_marker
+from posedetector.bench import SCENARIOS, accuracy_floor, pipeline_method, single_marker
 from posedetector.evaluation import plain_opencv
 from posedetector.pipeline import PosePipeline
-from posedetector.precision import cramer_rao, observed_spread, pose_information
+from posedetector.precision import cramer_rao, error_floor, observed_spread, pose_information
 from posedetector.settings import TagSettings
 from posedetector.sim.effects import Effects
 from posedetector.sim.scene import FACING_CAMERA, default_camera
@@ -83,3 +83,20 @@ def test_bound_off_axis_is_not_lost_in_finite_differences() -> None:
 
     on_axis, off_axis = range_sd(np.array([0.0, 0.0, 800.0])), range_sd(800.0 * ray)
     assert 0.6 < off_axis / on_axis < 1.6
+
+
+def test_error_floor_scales_with_the_bound(bound) -> None:
+    # Depth dominates a near-frontal view's error, so its p90 is that of one normal variable.
+    floor = error_floor([(CAMERA, TARGET, RVEC, TVEC)], WEBCAM, draws=4000)
+    assert floor.views == 1
+    assert floor.p90_t_mm == pytest.approx(1.645 * bound.t_mm[2], rel=0.1)
+
+
+def test_methods_score_worse_than_the_floor() -> None:
+    rows = accuracy_floor(6, lambda s: None, [s for s in SCENARIOS if s.name == "480p"])
+    assert [r.refine for r in rows] == ["edges", "model"]
+    for row in rows:
+        assert row.floor.views == 6
+        # A lower bound that real methods do not reach, and not a vacuous one.
+        assert row.floor.median_t_mm < row.ours.median_t_mm < 10.0 * row.floor.median_t_mm
+        assert row.floor.median_rot_deg < row.ours.median_rot_deg < 10.0 * row.floor.median_rot_deg

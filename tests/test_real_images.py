@@ -71,10 +71,11 @@ def test_tutorial_poses_match_source_cross_check(real_data: Path) -> None:
         assert np.linalg.norm(got[i] - t) < 0.002 * np.linalg.norm(t), i
 
 
-def test_edge_refinement_agrees_with_apriltag_refinement_on_real_photo(real_data: Path) -> None:
-    # Unrefined corners land inwards, so distances read long; our edge fit and OpenCV's (slow,
-    # independent) AprilTag refinement agree with each other instead.
-    ours = _tutorial_poses(real_data, "edges")
+@pytest.mark.parametrize("refine", ["edges", "model"])
+def test_our_refinements_agree_with_apriltag_refinement_on_real_photo(real_data: Path, refine: str) -> None:
+    # Unrefined corners land inwards, so distances read long; our edge fit and model fit and
+    # OpenCV's (slow, independent) AprilTag refinement agree with each other instead.
+    ours = _tutorial_poses(real_data, refine)
     april = _tutorial_poses(real_data, "apriltag")
     plain = _tutorial_poses(real_data, "none")
     for i in april:

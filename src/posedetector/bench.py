@@ -26,7 +26,14 @@ from posedetector.evaluation import (
 from posedetector.markers import Refinement
 from posedetector.pipeline import PosePipeline
 from posedetector.pose import solve_marker_pose
-from posedetector.precision import PoseMethod, PoseSpread, cramer_rao, observed_spread
+from posedetector.precision import (
+    ErrorFloor,
+    PoseMethod,
+    PoseSpread,
+    cramer_rao,
+    error_floor,
+    observed_spread,
+)
 from posedetector.settings import RESOLUTIONS, TagSettings
 from posedetector.sim.effects import Effects
 from posedetector.sim.scene import FACING_CAMERA, default_camera
@@ -80,8 +87,8 @@ def speed(
         images = [f.image for f in frames]
         cam = frames[0].camera
         for refine in refinements:
-            # Our "edges" refinement runs on OpenCV's unrefined corners: compare with plain default.
-            plain_refine = "none" if refine == "edges" else refine
+            # Our refinements run on OpenCV's unrefined corners: compare with plain default.
+            plain_refine = "none" if refine in ("edges", "model") else refine
             plain = plain_opencv(cam, frames[0].dictionary, frames[0].side_mm, plain_refine)
             ours = pipeline_method(
                 PosePipeline(cam, TagSettings(frames[0].dictionary, frames[0].side_mm), refine)
@@ -190,6 +197,10 @@ def accuracy(
             ("OpenCV SUBPIX", plain_opencv(cam, sc.dictionary, sc.side_mm, "subpix")),
             ("OpenCV APRILTAG", plain_opencv(cam, sc.dictionary, sc.side_mm, "apriltag")),
             ("posedetector", pipeline_method(PosePipeline(cam, TagSettings(sc.dictionary, sc.side_mm)))),
+            (
+                "posedetector --refine model",
+                pipeline_method(PosePipeline(cam, TagSettings(sc.dictionary, sc.side_mm), "model")),
+            ),
         ]
         if sc.dictionary == "DICT_APRILTAG_36h11":
             methods.append(("AprilTag 3 (pupil-apriltags)", pupil_apriltags_method(cam, sc.side_mm)))
@@ -325,6 +336,9 @@ def efficiency(draws: int, progress: Callable[[str], None]) -> list[EfficiencyRo
             "posedetector": pipeline_method(
                 PosePipeline(camera, TagSettings(target.dictionary, target.side_mm))
             ),
+            "posedetector --refine model": pipeline_method(
+                PosePipeline(camera, TagSettings(target.dictionary, target.side_mm), "model")
+            ),
             "OpenCV APRILTAG": plain_opencv(camera, target.dictionary, target.side_mm, "apriltag"),
         }
         for name, method in methods.items():
@@ -344,5 +358,58 @@ def format_efficiency(rows: list[EfficiencyRow]) -> str:
             f"| {r.case} | {r.method} | {r.posed}/{r.draws} | {r.bound.t_mm[2]:.3f} | {r.spread.t_mm[2]:.3f} "
             f"| {r.spread.t_mm[2] / r.bound.t_mm[2]:.1f} | {r.bound.rot_total_deg:.3f} "
             f"| {r.spread.rot_total_deg:.3f} | {r.spread.rot_total_deg / r.bound.rot_total_deg:.1f} |"
+        )
+    return "\n".join(lines)
+
+
+@dataclass
+class FloorRow:
+    scenario: str
+    refine: str
+    floor: ErrorFloor
+    ours: AccuracyStats
+
+
+def accuracy_floor(
+    n_frames: int, progress: Callable[[str], None], scenarios: list[Scenario] | None = None
+) -> list[FloorRow]:
+    """For the accuracy scenarios at each resolution, what a method at the Cramér–Rao bound would
+    score beside what ours scores, on the same frames (those of ``bench --accuracy``).
+
+    The bound is computed without the frames' uneven light and clutter, so it is a little
+    optimistic: a method that meets the goals must come at least this close to it.
+    """
+    rows = []
+    for sc in scenarios or [s for s in SCENARIOS if s.name in RESOLUTIONS]:
+        progress(f"floor: rendering {n_frames} frames and their bounds: {sc.name}")
+        frames = accuracy_frames(
+            n_frames, sc.width, sc.height, seed=1, side_mm=sc.side_mm, dictionary=sc.dictionary
+        )
+        views = [
+            (f.camera, MarkerTarget(f.dictionary, i, f.side_mm), rv, tv)
+            for f in frames
+            for i, (rv, tv) in f.truth.items()
+        ]
+        floor = error_floor(views, sc.effects or _WEBCAM)
+        cam = frames[0].camera
+        tags = TagSettings(sc.dictionary, sc.side_mm)
+        for refine in ("edges", "model"):
+            ours = evaluate(pipeline_method(PosePipeline(cam, tags, refine)), frames)
+            rows.append(FloorRow(sc.name, refine, floor, ours))
+    return rows
+
+
+def format_floor(rows: list[FloorRow]) -> str:
+    lines = [
+        "| scenario | at the bound: median mm / p90 mm / rot deg | refinement | posedetector "
+        "| × bound (p90, rot) |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        f, o = r.floor, r.ours
+        lines.append(
+            f"| {r.scenario} | {f.median_t_mm:.2f} / {f.p90_t_mm:.2f} / {f.median_rot_deg:.3f} | {r.refine} "
+            f"| {o.median_t_mm:.2f} / {o.p90_t_mm:.2f} / {o.median_rot_deg:.3f} "
+            f"| {o.p90_t_mm / f.p90_t_mm:.1f}, {o.median_rot_deg / f.median_rot_deg:.1f} |"
         )
     return "\n".join(lines)

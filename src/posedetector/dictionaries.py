@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from functools import cache
 
 import cv2
+import numpy as np
 
 from posedetector.errors import InputError
 
@@ -44,6 +45,20 @@ class DictionaryInfo:
 def get_dictionary(name: str) -> cv2.aruco.Dictionary:
     """The OpenCV dictionary object for ``name`` (cached: building one costs ~1 ms)."""
     return cv2.aruco.getPredefinedDictionary(info(name).constant)
+
+
+@cache
+def marker_cells(name: str, marker_id: int) -> np.ndarray:
+    """The marker's cells, black border included, as a read-only (bits + 2) square of 0 (black) and
+    1 (white), rows from the top of the printed marker."""
+    bits = info(name).bits + 2
+    k = 8
+    img = cv2.aruco.generateImageMarker(
+        get_dictionary(name), check_id(name, marker_id), bits * k, borderBits=1
+    )
+    cells = (img[k // 2 :: k, k // 2 :: k] > 127).astype(np.uint8)
+    cells.setflags(write=False)
+    return cells
 
 
 @cache

@@ -10,17 +10,19 @@ import numpy as np
 
 from posedetector import dictionaries
 from posedetector.camera_model import CameraModel
+from posedetector.model_fit import ModelRefiner
 from posedetector.refine import EdgeRefiner
 
-Refinement = Literal["edges", "none", "subpix", "contour", "apriltag"]
-# OpenCV's own refinements; "edges" is ours (posedetector.refine) on top of unrefined corners.
+Refinement = Literal["edges", "model", "none", "subpix", "contour", "apriltag"]
+# OpenCV's own refinements; "edges" is ours (posedetector.refine) on top of unrefined corners, and
+# "model" (posedetector.model_fit) fits the decoded marker to its pixels, from the edges' corners.
 OPENCV_REFINEMENTS: dict[str, int] = {
     "none": cv2.aruco.CORNER_REFINE_NONE,
     "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
     "contour": cv2.aruco.CORNER_REFINE_CONTOUR,
     "apriltag": cv2.aruco.CORNER_REFINE_APRILTAG,
 }
-REFINEMENTS = ("edges", *OPENCV_REFINEMENTS)
+REFINEMENTS = ("edges", "model", *OPENCV_REFINEMENTS)
 
 
 @dataclass(frozen=True)
@@ -68,6 +70,7 @@ class MarkerDetector:
         self.refine = refine
         self._cells = dictionaries.info(self.dictionary).bits + 2
         self._refiner: EdgeRefiner | None = None  # made for the camera of the last frame
+        self._model = ModelRefiner(None)
         self._detector = cv2.aruco.ArucoDetector(
             dictionaries.get_dictionary(self.dictionary), params or detector_parameters(refine)
         )
@@ -93,12 +96,20 @@ class MarkerDetector:
     ) -> list[Detection]:
         pts = [c for _, c in found]
         covs: list[np.ndarray | None] = [None] * len(pts)
-        if self.refine == "edges":
+        if self.refine in ("edges", "model"):
             if self._refiner is None or self._refiner.camera is not camera:
                 self._refiner = EdgeRefiner(camera)
+                self._model = ModelRefiner(camera)
             for k, r in enumerate(self._refiner.refine_many(gray, pts, self._cells)):
                 if r is not None:
                     pts[k], covs[k] = r
+            if self.refine == "model":
+                for k, (marker_id, _) in enumerate(found):
+                    fitted = self._model.refine(
+                        gray, pts[k], dictionaries.marker_cells(self.dictionary, marker_id)
+                    )
+                    if fitted is not None:
+                        pts[k], covs[k] = fitted
         return [Detection(i, p, cov) for (i, _), p, cov in zip(found, pts, covs, strict=True)]
 
 

@@ -13,7 +13,8 @@ Used by ``posedetector bench --efficiency`` and the tests.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import math
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
 
 import cv2
@@ -153,3 +154,37 @@ def observed_spread(
     if len(moves) < 2:
         return PoseSpread(np.full(3, np.nan), np.full(3, np.nan)), len(moves)
     return PoseSpread(np.degrees(np.std(turns, axis=0)), np.std(moves, axis=0)), len(moves)
+
+
+@dataclass(frozen=True)
+class ErrorFloor:
+    """What an unbiased method scattering exactly as the bound allows would score on a set of views."""
+
+    median_t_mm: float
+    p90_t_mm: float
+    median_rot_deg: float
+    views: int
+
+
+View = tuple[CameraModel, Target, np.ndarray, np.ndarray]
+"""(camera, target, marker2cam rvec rad, tvec mm)."""
+
+
+def error_floor(views: Iterable[View], effects: Effects, draws: int = 200, seed: int = 0) -> ErrorFloor:
+    """Median and 90th percentile of the translation error (mm) and median rotation error (deg)
+    of an efficient estimator on ``views``: errors drawn from each view's Cramér–Rao covariance.
+
+    The accuracy goals are medians and percentiles over many views, so this says whether a goal
+    can be met at all, and how close to the bound a method must come to meet it.
+    """
+    rng = np.random.default_rng(seed)
+    t_err, rot_err = [], []
+    for camera, target, rvec, tvec in views:
+        cov = np.linalg.inv(pose_information(camera, target, rvec, tvec, effects))
+        d = rng.standard_normal((draws, 6)) @ np.linalg.cholesky(cov).T
+        t_err.append(np.linalg.norm(d[:, 3:], axis=1))
+        rot_err.append(np.degrees(np.linalg.norm(d[:, :3], axis=1)))  # small turns: angle = |turn|
+    if not t_err:
+        return ErrorFloor(math.nan, math.nan, math.nan, 0)
+    t, r = np.concatenate(t_err), np.concatenate(rot_err)
+    return ErrorFloor(float(np.median(t)), float(np.percentile(t, 90)), float(np.median(r)), len(t_err))

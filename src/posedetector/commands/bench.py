@@ -54,9 +54,19 @@ def run(args: argparse.Namespace) -> int:
             "standard deviations beside the Cramér-Rao bound for one frame"
         )
         print(bench.format_efficiency(eff))
+        if args.accuracy_frames:
+            floor = bench.accuracy_floor(args.accuracy_frames, progress)
+            print(
+                f"\nThe accuracy goals against the bound: {args.accuracy_frames} frames per scenario of "
+                "the accuracy table; errors an unbiased method at the Cramér-Rao bound of each view would "
+                "make, beside ours"
+            )
+            print(bench.format_floor(floor))
         return 0
     if not args.accuracy:
-        rows = bench.speed(resolutions, args.frames, args.repeat, ["none", "subpix", "edges"], progress)
+        rows = bench.speed(
+            resolutions, args.frames, args.repeat, ["none", "subpix", "edges", "model"], progress
+        )
         print(
             "\nSpeed: median time per frame, detect + pose of every marker (3 markers per frame), one process"
         )

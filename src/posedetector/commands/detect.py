@@ -40,7 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--refine",
         choices=list(REFINEMENTS),
         default="edges",
-        help="corner refinement: edges (ours, the default) or one of OpenCV's",
+        help="corner refinement: edges (ours, the default), model (ours: the decoded marker fitted to its "
+        "pixels, about half the scatter of edges for a few ms per marker) or one of OpenCV's",
     )
     p.add_argument(
         "--object",

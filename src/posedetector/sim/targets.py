@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -95,23 +94,11 @@ class MarkerTarget(Target):
         return np.array([[-h, h], [h, h], [h, -h], [-h, -h]])
 
     def cells(self) -> tuple[np.ndarray, float, float]:
-        grid = _marker_cells(self.dictionary, self.marker_id)
+        grid = dictionaries.marker_cells(self.dictionary, self.marker_id)
         q = self.quiet_zone_cells
         grid = np.pad(grid, q, constant_values=1)
         h = self.side_mm / 2 + q * self.cell_mm
         return grid, -h, h
-
-
-@lru_cache(maxsize=256)
-def _marker_cells(dictionary: str, marker_id: int) -> np.ndarray:
-    bits = dictionaries.info(dictionary).bits + 2
-    k = 8
-    img = cv2.aruco.generateImageMarker(
-        dictionaries.get_dictionary(dictionary), marker_id, bits * k, borderBits=1
-    )
-    cells = (img[k // 2 :: k, k // 2 :: k] > 127).astype(np.uint8)
-    cells.setflags(write=False)
-    return cells
 
 
 @dataclass(frozen=True)
