@@ -208,3 +208,17 @@ def test_ctrl_c_stops_cleanly(tmp_path: Path) -> None:
     assert "Traceback" not in err and "stopped" in err
     lines = out.read_text().splitlines()
     assert len(lines) >= 3 and all(json.loads(x)["markers"] is not None for x in lines)
+
+
+def test_model_refinement_from_the_command_line(capsys: pytest.CaptureFixture) -> None:
+    argv = ["detect", "--source", "synthetic", "--jsonl", "-", "--max-frames", "3", "--refine", "model"]
+    code, out, _ = run_cli(argv, capsys)
+    assert code == 0
+    scene = SyntheticSource(CameraSettings("synthetic")).scene
+    for line in (json.loads(x) for x in out.splitlines()):
+        truth = scene.truth(line["timestamp_s"])
+        assert len(line["markers"]) >= 2
+        for m in line["markers"]:
+            rv, tv = truth[m["id"]]
+            assert np.linalg.norm(np.array(m["tvec_mm"]) - tv) < 2.0  # mm, on the synthetic camera
+            assert m["sigma_mm"] is not None and max(m["sigma_mm"]) < 2.0

@@ -136,3 +136,38 @@ def test_marker_cells_match_dictionary_bits() -> None:
         dictionaries.get_dictionary("DICT_4X4_50").bytesList[0:1], 4
     )
     np.testing.assert_array_equal(cells[1:-1, 1:-1], bits)
+
+
+def test_gives_up_instead_of_failing() -> None:
+    from posedetector.model_fit import ModelRefiner
+
+    camera = default_camera(640, 480)
+    refiner = ModelRefiner(camera)
+    image = np.random.default_rng(0).integers(0, 255, (480, 640), dtype=np.uint8)
+    cells = dictionaries.marker_cells("DICT_6X6_250", 7)
+    collinear = np.array([[100.0, 100.0], [150.0, 100.0], [200.0, 100.0], [250.0, 100.0]])
+    assert refiner.refine(image, collinear, cells) is None
+    assert refiner.refine(image, np.full((4, 2), np.nan), cells) is None
+    tiny = np.array([[100.0, 100.0], [105.0, 100.0], [105.0, 105.0], [100.0, 105.0]])
+    assert refiner.refine(image, tiny, cells) is None  # cells under 2 px
+    # Off the image's corner, on noise: no exception, and no trusted fit.
+    off = np.array([[-40.0, -40.0], [20.0, -40.0], [20.0, 20.0], [-40.0, 20.0]])
+    assert refiner.refine(image, off, cells) is None
+
+
+@pytest.mark.parametrize("rho", [0.0, 0.2, -0.35, 0.6, -0.85])
+def test_window_sums_of_the_bivariate_normal(rho: float) -> None:
+    # Series below |ρ| = 0.35, table above: both against direct quadrature, on random windows.
+    from posedetector.model_fit import _window_value
+
+    rng = np.random.default_rng(1)
+    za, wb = (rng.uniform(-4.0, 4.0, (500, 4)) for _ in range(2))
+    coef = rng.integers(-1, 2, (500, 4, 4)).astype(np.float64)
+    cz, cw = normal_cdf(za), normal_cdf(wb)
+    exact = np.einsum(
+        "nab,nab->n",
+        coef,
+        cz[:, :, None] * cw[:, None, :] + bivariate_correction(za[:, :, None], wb[:, None, :], rho, 48),
+    )
+    got = _window_value(coef, za, wb, cz, cw, rho)
+    np.testing.assert_allclose(got, exact, atol=1e-5 if abs(rho) <= 0.35 else 1.5e-3)

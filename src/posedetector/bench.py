@@ -251,11 +251,22 @@ def format_accuracy(rows: list[AccuracyRow]) -> str:
     return "\n".join(lines)
 
 
-def tracking_speed(n_frames: int = 90, rounds: int = 3) -> tuple[float, float, int]:
-    """Median ms/frame on the synthetic camera's moving markers at 720p.
+@dataclass(frozen=True)
+class TrackingSpeed:
+    plain_ms: float
+    """Median ms/frame of plain OpenCV (default detector, IPPE_SQUARE) on the same frames."""
+    full_ms: float
+    """Median ms/frame searching the whole of every frame (edge fit)."""
+    tracked_ms: float
+    """The same with tracking."""
+    tracked_model_ms: float
+    """Tracking with the model fit (``--refine model``)."""
+    searches: int
+    """Whole-frame searches the tracker made (edge fit run)."""
 
-    Returns (full-frame search, tracking, whole-frame searches made by the tracker).
-    """
+
+def tracking_speed(n_frames: int = 90, rounds: int = 3) -> TrackingSpeed:
+    """Median ms/frame on the synthetic camera's moving markers at 720p."""
     from posedetector.settings import CameraSettings
     from posedetector.sources.synthetic import SyntheticSource
 
@@ -263,19 +274,26 @@ def tracking_speed(n_frames: int = 90, rounds: int = 3) -> tuple[float, float, i
     h = source.hints
     tags = TagSettings(h.dictionary, h.marker_mm, h.marker_sizes_mm)
     frames = [source.scene.render(i)[0] for i in range(n_frames)]
-    t_full: list[float] = []
-    t_track: list[float] = []
+    runs: list[tuple[bool, Refinement, list[float]]] = [
+        (False, "edges", []),
+        (True, "edges", []),
+        (True, "model", []),
+    ]
     searches = 0
+    plain = plain_opencv(h.camera_model, h.dictionary, h.marker_mm, "none")
+    t_plain: list[float] = []
     for _ in range(rounds):
-        for tracking, times in ((False, t_full), (True, t_track)):
-            pipe = PosePipeline(h.camera_model, tags, tracking=tracking)
+        t_plain += _median_ms(plain, frames, 1)
+        for tracking, refine, times in runs:
+            pipe = PosePipeline(h.camera_model, tags, refine, tracking=tracking)
             for k, img in enumerate(frames):
                 t0 = time.perf_counter()
                 pipe.process(Frame(img, k, k / 30))
                 times.append((time.perf_counter() - t0) * 1000.0)
-            if tracking:
+            if tracking and refine == "edges":
                 searches = pipe.detector.full_searches  # type: ignore[attr-defined]
-    return statistics.median(t_full), statistics.median(t_track), searches
+    full, tracked, tracked_model = (statistics.median(times) for _, _, times in runs)
+    return TrackingSpeed(statistics.median(t_plain), full, tracked, tracked_model, searches)
 
 
 @dataclass(frozen=True)

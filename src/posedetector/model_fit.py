@@ -46,6 +46,11 @@ _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
 _AS_P = 0.3275911
 _AS_A = (0.254829592, -0.284496736, 1.421413741, -1.453152027, 1.061405429)
 
+SERIES_RHO = 0.35
+"""Up to this correlation the bivariate normal comes from its series, beyond it from the table."""
+SERIES_TERMS = 7
+"""Terms of the series: the first left out is below 1e-4 of the contrast at ρ = 0.35."""
+
 _TABLE_STEP = 0.1
 _TABLE_HALF = 5.0
 _RHO_STEP = 0.02
@@ -95,14 +100,14 @@ def _correction_slice(rho: float) -> np.ndarray:
     pos = (min(max(rho, -_RHO_MAX), _RHO_MAX) + _RHO_MAX) / _RHO_STEP
     i = min(int(pos), len(table) - 2)
     f = pos - i
-    return ((1.0 - f) * table[i] + f * table[i + 1]).astype(np.float64)
+    return (1.0 - f) * table[i] + f * table[i + 1]
 
 
 def _lookup(table: np.ndarray, z: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Bilinear lookup of a (z, w) slice; the correction vanishes beyond its ±5 σ edges."""
     n = table.shape[0]
-    iz = np.clip((z + _TABLE_HALF) / _TABLE_STEP, 0.0, n - 1.000001)
-    iw = np.clip((w + _TABLE_HALF) / _TABLE_STEP, 0.0, n - 1.000001)
+    iz = np.clip((z + _TABLE_HALF) / _TABLE_STEP, 0.0, n - 1.001)
+    iw = np.clip((w + _TABLE_HALF) / _TABLE_STEP, 0.0, n - 1.001)
     z0, w0 = iz.astype(np.intp), iw.astype(np.intp)
     fz, fw = iz - z0, iw - w0
     flat = table.ravel()
@@ -110,6 +115,31 @@ def _lookup(table: np.ndarray, z: np.ndarray, w: np.ndarray) -> np.ndarray:
     top = flat[k] * (1.0 - fw) + flat[k + 1] * fw
     bottom = flat[k + n] * (1.0 - fw) + flat[k + n + 1] * fw
     return top * (1.0 - fz) + bottom * fz
+
+
+def _window_value(
+    coef: np.ndarray, za: np.ndarray, wb: np.ndarray, cz: np.ndarray, cw: np.ndarray, rho: float
+) -> np.ndarray:
+    """Σ_ab coef[a, b] P(Z < za[a], W < wb[b]) per pixel, for (N, k, k) ``coef`` and (N, k) boundaries
+    ``za``, ``wb`` in blurs (``cz``, ``cw`` their Φ), Z and W of correlation ``rho``."""
+    if abs(rho) > SERIES_RHO:
+        f = cz[:, :, None] * cw[:, None, :] + _lookup(_correction_slice(rho), za[:, :, None], wb[:, None, :])
+        return np.einsum("nab,nab->n", coef, f)
+    # Mehler's (tetrachoric) series: P = Φ(z)Φ(w) + φ(z)φ(w) Σ_j ρ^(j+1)/(j+1)! He_j(z) He_j(w), each
+    # term a product of one function of z and one of w, so the window sums factor.
+    pz, pw = _normal_pdf(za), _normal_pdf(wb)
+    a_terms, b_terms = [cz], [cw]
+    hz0, hw0 = np.ones_like(za), np.ones_like(wb)
+    hz1, hw1 = za, wb
+    factor = 1.0
+    for j in range(SERIES_TERMS):
+        factor *= rho / (j + 1)
+        a_terms.append(factor * pz * hz0)
+        b_terms.append(pw * hw0)
+        hz0, hz1 = hz1, za * hz1 - (j + 1) * hz0
+        hw0, hw1 = hw1, wb * hw1 - (j + 1) * hw0
+    a_stack, b_stack = np.stack(a_terms, axis=2), np.stack(b_terms, axis=2)  # (N, k, terms)
+    return ((coef @ b_stack) * a_stack).sum(axis=(1, 2))
 
 
 def _homography(corners: np.ndarray, n: int) -> np.ndarray:
@@ -198,6 +228,15 @@ class ModelRefiner:
         """Corners (4, 2) px and their covariance (8, 8) px² for one marker whose pattern is
         ``cells`` ((n, n), 1 white, border included) and whose corners are near ``corners_px``;
         None when the fit cannot be trusted (the caller keeps its corners)."""
+        try:
+            with np.errstate(all="ignore"):
+                return self._fit(gray, corners_px, np.asarray(cells))
+        except np.linalg.LinAlgError:  # degenerate corners: no homography through them
+            return None
+
+    def _fit(
+        self, gray: np.ndarray, corners_px: np.ndarray, cells: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray] | None:
         n = cells.shape[0]
         scale = self.camera.fx if self.camera is not None else 1.0  # px per plane unit
         aspect = self.camera.fy / self.camera.fx if self.camera is not None else 1.0
@@ -206,7 +245,7 @@ class ModelRefiner:
         if not np.isfinite(start).all() or side_px < 2.0 * n:
             return None
         # The pattern with a white quiet-zone ring, and one more ring so windows never leave it.
-        grid = np.pad(np.asarray(cells, np.float64), 2, constant_values=1.0)
+        grid = np.pad(np.asarray(cells, np.float32), 2, constant_values=1.0)
         theta = self._to_plane(start).ravel()
         h = _homography(theta.reshape(4, 2), n)
         m = MARGIN_CELLS
@@ -234,6 +273,7 @@ class ModelRefiner:
         sigma = 1.0  # px, blur and pixel area together
         weight = np.ones(count)
         result = None
+        window: tuple | None = None
         for iteration in range(ITERATIONS):
             h = _homography(theta.reshape(4, 2), n)
             hinv = np.linalg.inv(h)
@@ -252,28 +292,31 @@ class ModelRefiner:
             # beyond them is 3 blurs away (up to 4 cells: small cells under heavy blur).
             k = int(np.clip(math.ceil(6.0 * max(float(su.max()), float(sv.max()))) + 2, 3, WINDOW))
             offsets = np.arange(k, dtype=np.float64)
-            iu = np.clip(np.floor(u - (k - 2) / 2).astype(np.intp), -2, n + 3 - k)  # first boundary
-            iv = np.clip(np.floor(v - (k - 2) / 2).astype(np.intp), -2, n + 3 - k)
-            za = (iu[:, None] + offsets - u[:, None]) / su[:, None]  # (N, k)
-            wb = (iv[:, None] + offsets - v[:, None]) / sv[:, None]
+            if window is None or window[0] != k:
+                # Kept while k holds: steps move (u, v) by hundredths of a cell, well inside it.
+                iu = np.clip(np.floor(u - (k - 2) / 2).astype(np.intp), -2, n + 3 - k)  # first boundary
+                iv = np.clip(np.floor(v - (k - 2) / 2).astype(np.intp), -2, n + 3 - k)
+                # Cells of the window (grid index = boundary index + 2 for the padding), zero outside
+                # it; the value is Σ F(a, b) times the second difference of the window's cells.
+                ci = iu[:, None] + 2 + np.arange(k - 1)
+                cj = iv[:, None] + 2 + np.arange(k - 1)
+                win = np.zeros((count, k + 1, k + 1), np.float32)
+                win[:, 1:-1, 1:-1] = grid[cj[:, None, :], ci[:, :, None]]  # (N, i along u, j along v)
+                coef = win[:, :-1, :-1] - win[:, 1:, :-1] - win[:, :-1, 1:] + win[:, 1:, 1:]
+                window = (k, iu, iv, coef)
+            _, iu, iv, coef = window
+            # float32 from here to the sums: twice as fast, and far finer than the noise.
+            za = ((iu[:, None] + offsets - u[:, None]) / su[:, None]).astype(np.float32)  # (N, k)
+            wb = ((iv[:, None] + offsets - v[:, None]) / sv[:, None]).astype(np.float32)
             cz, cw = normal_cdf(za), normal_cdf(wb)
-            corr = _correction_slice(rho)
-            f = cz[:, :, None] * cw[:, None, :] + _lookup(corr, za[:, :, None], wb[:, None, :])  # (N, a, b)
-            # Cells of the window (grid index = boundary index + 2 for the padding), zero outside it;
-            # the value is Σ F(a, b) times the second difference of the window's cells.
-            ci = iu[:, None] + 2 + np.arange(k - 1)
-            cj = iv[:, None] + 2 + np.arange(k - 1)
-            win = np.zeros((count, k + 1, k + 1))
-            win[:, 1:-1, 1:-1] = grid[cj[:, None, :], ci[:, :, None]]  # (N, i along u, j along v)
-            coef = win[:, :-1, :-1] - win[:, 1:, :-1] - win[:, :-1, 1:] + win[:, 1:, 1:]
-            value = np.einsum("nab,nab->n", coef, f)  # chance of white, 0..1
+            value = _window_value(coef, za, wb, cz, cw, rho).astype(np.float64)  # chance of white, 0..1
             # Derivatives of the product of the two blurs: only the step's direction needs them,
             # and the exact value above sets where the steps end.
             pz, pw = _normal_pdf(za), _normal_pdf(wb)
-            coef_w = np.einsum("nab,nb->na", coef, cw)  # Σ_b c F_z / φ(z) for the product
-            coef_z = np.einsum("nab,na->nb", coef, cz)
-            dvalue_du = -np.einsum("na,na->n", coef_w, pz) / su
-            dvalue_dv = -np.einsum("nb,nb->n", coef_z, pw) / sv
+            coef_w = (coef @ cw[:, :, None])[:, :, 0]  # Σ_b c F_z / φ(z) for the product
+            coef_z = (cz[:, None, :] @ coef)[:, 0, :]
+            dvalue_du = -np.einsum("na,na->n", coef_w, pz).astype(np.float64) / su
+            dvalue_dv = -np.einsum("nb,nb->n", coef_z, pw).astype(np.float64) / sv
             dvalue_ds = (
                 -(np.einsum("na,na->n", coef_w, pz * za) + np.einsum("nb,nb->n", coef_z, pw * wb)) / sigma
             )
@@ -286,6 +329,8 @@ class ModelRefiner:
             if np.median(contrast) <= 0:
                 return None
             # Robust weights: Huber at 2 robust σ; far outliers (an occluder, a reflection) dropped.
+            if np.count_nonzero(weight) < 8 * n:
+                return None
             noise = 1.4826 * float(np.median(np.abs(residual[weight > 0]))) + 1e-9
             a = np.abs(residual) / (2.0 * noise)
             weight = np.where(a <= 1.0, 1.0, 1.0 / np.maximum(a, 1e-12)) * (a < 2.5)
@@ -304,8 +349,18 @@ class ModelRefiner:
             theta = theta + step[:8]
             sigma = float(np.clip(sigma + step[8], 0.3, 5.0))
             result = (normal, noise)
-            # Converged: no corner moves a thousandth of a pixel, the blur a hundredth.
-            if iteration >= 1 and np.abs(step[:8]).max() * scale < 1e-3 and abs(step[8]) < 0.01:
+            if iteration == 0 and window is not None:
+                # Pixels the blur turned out not to reach move nothing: keep one in FLAT_SAMPLE of
+                # them (for the levels) and drop the rest from the next steps.
+                slope = np.abs(dvalue_du) * gu + np.abs(dvalue_dv) * gv  # of the value, per px
+                keep = (slope > 0.005) | (np.arange(count) % FLAT_SAMPLE == 0)
+                if np.count_nonzero(keep) < 0.9 * count:
+                    plane, obs, gx, gy, weight = plane[keep], obs[keep], gx[keep], gy[keep], weight[keep]
+                    window = (window[0], window[1][keep], window[2][keep], window[3][keep])
+                    count = len(obs)
+            # Converged: no corner moves 3 thousandths of a pixel (a tenth of its noise on a small
+            # marker), the blur a hundredth.
+            if iteration >= 1 and np.abs(step[:8]).max() * scale < 3e-3 and abs(step[8]) < 0.01:
                 break
         if result is None:
             return None

@@ -73,10 +73,17 @@ def run(args: argparse.Namespace) -> int:
         print(bench.format_speed(rows))
     if "720p" in resolutions and not args.accuracy:
         progress("tracking: rendering 90 frames of the synthetic camera at 720p")
-        full, tracked, searches = bench.tracking_speed()
+        t = bench.tracking_speed()
         print("\nTracking: synthetic camera, 3 moving markers, 720p, 90 frames, median ms/frame")
-        print("| full-frame search | tracking | speed-up | whole-frame searches |\n|---|---|---|---|")
-        print(f"| {full:.2f} | {tracked:.2f} | {full / tracked:.2f}x | {searches} of 90 |")
+        print(
+            "| plain OpenCV | full-frame search | tracking | speed-up | whole-frame searches "
+            "| tracking, --refine model |\n|---|---|---|---|---|---|"
+        )
+        model_ratio = t.tracked_model_ms / t.plain_ms
+        print(
+            f"| {t.plain_ms:.2f} | {t.full_ms:.2f} | {t.tracked_ms:.2f} | {t.full_ms / t.tracked_ms:.2f}x "
+            f"| {t.searches} of 90 | {t.tracked_model_ms:.2f} ({model_ratio:.2f}x plain) |"
+        )
     if args.accuracy_frames and not args.speed:
         acc, false = bench.accuracy(args.accuracy_frames, progress)
         print(
