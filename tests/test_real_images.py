@@ -11,9 +11,11 @@ import cv2
 import numpy as np
 import pytest
 
+from posedetector import dictionaries
 from posedetector.calibration_io import load_calibration
 from posedetector.cli import main
 from posedetector.markers import MarkerDetector
+from posedetector.model_fit import ModelRefiner
 from posedetector.pipeline import PosePipeline
 from posedetector.settings import TagSettings
 from posedetector.sources.base import Frame
@@ -111,6 +113,34 @@ def test_apriltag_library_reference_detections(real_data: Path, stem: str, min_m
         if dist and min(dist) < 4.0:
             matched += 1
     assert matched >= min_matched  # what OpenCV 5.1 with SUBPIX matches (SOURCE.md): tiny, oblique tags
+
+
+def test_model_fit_defers_to_the_edge_fit_where_the_model_does_not_fit(real_data: Path) -> None:
+    # A sharpened JPEG of tiny tags: on one tag the unchecked model fit pulls a corner 1.2 px away
+    # from both the edge fit and AprilTag 3's corners. Fits that disagree with the edge fit beyond
+    # its own uncertainty are not used.
+    d = real_data / "apriltag-nasa-swarmathon"
+    stem = "33369213973_9d9bb4cc96_c"
+    img = cv2.imread(str(d / f"{stem}.jpg"))
+    gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    cells = dictionaries.marker_cells("DICT_APRILTAG_36h11", 0)
+    edges = MarkerDetector("DICT_APRILTAG_36h11", "edges").detect(img)
+    model = MarkerDetector("DICT_APRILTAG_36h11", "model").detect(img)
+    unchecked = [ModelRefiner(None).refine(gray, e.corners_px, cells) for e in edges]
+    assert max(np.abs(u[0] - e.corners_px).max() for u, e in zip(unchecked, edges, strict=True) if u) > 1.0
+    checked = 0
+    for e, m in zip(edges, model, strict=True):
+        if e.corner_sigma_px is not None:  # (where the edge fit failed, nothing to agree with)
+            assert np.abs(m.corners_px - e.corners_px).max() <= 0.1 + 5.0 * e.corner_sigma_px + 1e-9
+            checked += 1
+    assert checked >= 9
+    refs = _apriltag_reference(d / f"{stem}.txt")
+    for found in (edges, model):
+        errors = []
+        for ref in refs:
+            best = min(found, key=lambda x: np.abs(x.corners_px - ref).max())
+            errors.append(float(np.linalg.norm(best.corners_px - ref, axis=1).mean()))
+        assert np.median(errors) < 0.45  # px from AprilTag 3's own fit of the same tags
 
 
 def test_detect_cli_on_real_image_folder(

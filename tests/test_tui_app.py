@@ -214,6 +214,15 @@ def test_detect_shows_the_rendered_markers_pose_and_records_it(settings_path: Pa
             assert np.allclose(row_values(table, "7")[1:4], shown.cam2marker_mm, atol=0.06)
             assert np.allclose(shown.cam2marker_mm, -rvec_to_matrix(rvec).T @ tvec, atol=0.02 * tvec[2])
             assert "camera in marker" in str(table.border_title)
+            # m: the model fit for the next frames, and back.
+            assert "corners: edge fit" in widget_text(app, "#detect-info")
+            await pilot.press("p", "m")
+            assert screen.processor is not None and screen.processor.pipeline.detector.refine == "model"
+            assert "corners: model fit" in widget_text(app, "#detect-info")
+            shown_before = screen.last_result
+            await wait_for(pilot, lambda: screen.last_result is not shown_before, what="a model-fit frame")
+            await pilot.press("m", "p")
+            assert screen.processor.pipeline.detector.refine == "edges"
             # r records the stream to JSON lines and CSV.
             await pilot.press("p", "r")
             await wait_for(pilot, lambda: (screen.recording.active and screen.recording.active.frames) >= 3)

@@ -105,9 +105,10 @@ class MarkerDetector:
                     pts[k], covs[k] = r
             if self.refine == "model":
                 for k, (marker_id, _) in enumerate(found):
-                    fitted = self._model.refine(
-                        gray, pts[k], dictionaries.marker_cells(self.dictionary, marker_id)
-                    )
+                    cov = covs[k]  # the edge fit's: how far the model may disagree with it
+                    sigma = None if cov is None else float(np.sqrt(np.trace(cov) / 8.0))
+                    cells = dictionaries.marker_cells(self.dictionary, marker_id)
+                    fitted = self._model.refine(gray, pts[k], cells, sigma)
                     if fitted is not None:
                         pts[k], covs[k] = fitted
         return [Detection(i, p, cov) for (i, _), p, cov in zip(found, pts, covs, strict=True)]

@@ -37,6 +37,8 @@ FLAT_SAMPLE = 4
 """One in this many pixels far from any change of colour is kept, for the grey levels."""
 WINDOW = 5
 """Most cell boundaries per direction round each pixel: 4 cells, at least 1.5 cells either side."""
+AGREE_SIGMAS = 5.0
+AGREE_PX = 0.1
 MAX_MOVE_CELLS = 0.5
 """A fit that moves a corner further than this from its start (or 1 px) is not trusted."""
 
@@ -223,16 +225,31 @@ class ModelRefiner:
         return pts if self.camera is None else self.camera.distort_normalized(pts)
 
     def refine(
-        self, gray: np.ndarray, corners_px: np.ndarray, cells: np.ndarray
+        self,
+        gray: np.ndarray,
+        corners_px: np.ndarray,
+        cells: np.ndarray,
+        start_sigma_px: float | None = None,
     ) -> tuple[np.ndarray, np.ndarray] | None:
         """Corners (4, 2) px and their covariance (8, 8) px² for one marker whose pattern is
         ``cells`` ((n, n), 1 white, border included) and whose corners are near ``corners_px``;
-        None when the fit cannot be trusted (the caller keeps its corners)."""
+        None when the fit cannot be trusted (the caller keeps its corners).
+
+        ``start_sigma_px``, the standard error of the starting corners (the edge fit's), turns
+        their disagreement into a test of the model: a fit that moves a corner by more than
+        AGREE_SIGMAS of them (and AGREE_PX) has met an image the model does not describe (a
+        sharpened or compressed photo, a quiet zone of another white) and is not used.
+        """
         try:
             with np.errstate(all="ignore"):
-                return self._fit(gray, corners_px, np.asarray(cells))
+                fitted = self._fit(gray, corners_px, np.asarray(cells))
         except np.linalg.LinAlgError:  # degenerate corners: no homography through them
             return None
+        if fitted is not None and start_sigma_px is not None:
+            move = float(np.abs(fitted[0] - np.asarray(corners_px, np.float64).reshape(4, 2)).max())
+            if move > AGREE_PX + AGREE_SIGMAS * start_sigma_px:
+                return None
+        return fitted
 
     def _fit(
         self, gray: np.ndarray, corners_px: np.ndarray, cells: np.ndarray

@@ -21,6 +21,7 @@ from posedetector.config import Settings
 from posedetector.draw import annotate
 from posedetector.errors import CalibrationFileError, PoseDetectorError
 from posedetector.filters import PoseFilter
+from posedetector.markers import Refinement
 from posedetector.pipeline import FrameResult, PosePipeline
 from posedetector.settings import CameraSettings, TagSettings
 from posedetector.sources.base import Frame, FrameSource, SourceInfo
@@ -36,6 +37,7 @@ COLUMN_KEYS = ("id", "x", "y", "z", "roll", "pitch", "yaw", "err", "sigma")
 GOAL_MM = 1.0
 """The product's accuracy goal: a position whose predicted σ is under it shows green."""
 TABLE_PERIOD_S = 0.125
+REFINE_LABELS = {"edges": "edge fit", "model": "model fit"}  # short: the side panel sizes to its text
 
 HELP = """\
 **See every marker's pose live.** The camera is fixed and looks at the markers (eye-to-hand).
@@ -52,6 +54,9 @@ HELP = """\
   1 mm goal, yellow outside it.
 - Poses are smoothed with a One Euro filter (less jitter when still, little lag when moving) and
   each marker is searched near where it was, the whole frame twice a second.
+- `m` switches the corners between the **edge fit** (the default: fast) and the **model fit**
+  (the whole decoded marker fitted to its pixels: about half the scatter, most of all for small or
+  far markers, for a few ms more per marker). The panel on the right says which is on.
 - `p` pauses the picture and the table (recording goes on).
 
 It needs a calibrated camera. Without one it says so and offers the synthetic camera, a calibration
@@ -119,6 +124,7 @@ class DetectScreen(CalibrationChoices, LiveScreen):
         Binding("r", "record", "Record"),
         Binding("s", "save_frame", "Save image"),
         Binding("c", "toggle_frame", "Cam/marker"),
+        Binding("m", "toggle_model", "Model fit"),
     ]
 
     def __init__(self) -> None:
@@ -135,6 +141,8 @@ class DetectScreen(CalibrationChoices, LiveScreen):
         self._table_at = 0.0
         self._info_had_frame = False
         self._settings: Settings | None = None
+        self.refine: Refinement = "edges"
+        """Corner refinement for the next frames: the edge fit, or (m) the slower, more precise model fit."""
 
     def compose_body(self) -> ComposeResult:
         with ContentSwitcher(initial="live", id="detect-switcher"):
@@ -220,7 +228,7 @@ class DetectScreen(CalibrationChoices, LiveScreen):
     def make_processor(self, source: FrameSource, info: SourceInfo) -> tuple[DetectProcessor, str]:
         assert self._settings is not None and self.camera is not None
         model, tags, detail = camera_and_tags(self._settings, self.camera, source, info)
-        pipeline = PosePipeline(model, tags, pose_filter=PoseFilter(), tracking=True)
+        pipeline = PosePipeline(model, tags, self.refine, pose_filter=PoseFilter(), tracking=True)
         self.processor = DetectProcessor(pipeline, self.recording)
         return self.processor, detail
 
@@ -325,6 +333,7 @@ class DetectScreen(CalibrationChoices, LiveScreen):
             text.append(f"\n{self.display_fps.rate():5.1f} fps shown\n")
             text.append(f"{result.latency_ms:5.1f} ms detect+pose\n")
             text.append(f"{age_ms:5.0f} ms frame to screen\n")
+        text.append(f"\ncorners: {REFINE_LABELS[self.refine]}\n", "dim")
         rec = self.recording.active
         if rec is not None:
             text.append(f"\n● REC {rec.frames} frames\n", "bold red")
@@ -361,7 +370,7 @@ class DetectScreen(CalibrationChoices, LiveScreen):
         self._update_info(force=True)
 
     def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
-        if action in ("record", "save_frame", "toggle_frame"):
+        if action in ("record", "save_frame", "toggle_frame", "toggle_model"):
             return self.query_one("#detect-switcher", ContentSwitcher).current == "live"
         return super().check_action(action, parameters)
 
@@ -382,6 +391,18 @@ class DetectScreen(CalibrationChoices, LiveScreen):
             self.hint(f"Saved the picture: {path}")
         else:
             self.hint(f"Could not save {path}", error=True)
+
+    def action_toggle_model(self) -> None:
+        self.refine = "edges" if self.refine == "model" else "model"
+        if self.processor is not None:
+            # Read by the worker once per frame: the next frame uses it.
+            self.processor.pipeline.detector.refine = self.refine
+        self.hint(
+            "Model fit: the whole marker fitted to its pixels, about half the scatter, a few ms per marker."
+            if self.refine == "model"
+            else "Edge fit: the fast default."
+        )
+        self._update_info(force=True)
 
     def action_toggle_frame(self) -> None:
         self.camera_in_marker = not self.camera_in_marker
