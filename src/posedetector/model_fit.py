@@ -5,15 +5,20 @@ corners (a homography from the marker's cell grid to undistorted image coordinat
 the lens (a Gaussian of σ px, the pixel's own area included) and the grey levels of black and
 white (each a plane across the marker, for uneven light). Fitting those to every pixel of the
 marker and half a cell of its quiet zone, by Gauss-Newton with robust weights, is the maximum
-likelihood estimate: on rendered webcam frames its scatter is about 1.2-1.5x the Cramér-Rao bound,
-against 2-3x for edge profiles (:mod:`posedetector.refine`), so it needs roughly half the frames
-for the same precision. It costs a few milliseconds per marker.
+likelihood estimate: on rendered webcam frames of small and mid-sized markers its scatter is
+1.0-1.3x the Cramér-Rao bound, against 2-3.5x for edge profiles (:mod:`posedetector.refine`), so
+it needs a quarter to half the frames for the same precision. Large markers are fitted on a sample
+of their pixels and gain little. It costs 4-15 ms per marker in numpy, so it is not the default.
 
 A pixel's value is the chance that a Gaussian centred on it lands on white. Under perspective the
 cell grid's two directions are not perpendicular in the image, so that Gaussian's coordinates
 along them are correlated: a product of two one-dimensional blurs misplaces the corners of cells
-by up to a third of a pixel when the marker is steeply tilted. Cells are integrated with the
-bivariate normal distribution instead, from a table of its correlation term.
+by up to a seventh of a pixel when the marker is steeply tilted. Cells are integrated with the
+bivariate normal distribution instead: Mehler's series for weak correlation, a table beyond.
+
+The edge fit starts it and checks it: where the two disagree beyond the edge fit's own
+uncertainty, the image is not what the model describes (a sharpened JPEG, a quiet zone of another
+white), and the edge fit's corners are kept.
 """
 
 from __future__ import annotations
@@ -39,6 +44,8 @@ WINDOW = 5
 """Most cell boundaries per direction round each pixel: 4 cells, at least 1.5 cells either side."""
 AGREE_SIGMAS = 5.0
 AGREE_PX = 0.1
+"""The fit is used only where no corner moves more than AGREE_PX + AGREE_SIGMAS standard errors of
+the starting (edge-fitted) corners from them."""
 MAX_MOVE_CELLS = 0.5
 """A fit that moves a corner further than this from its start (or 1 px) is not trusted."""
 
@@ -330,8 +337,8 @@ class ModelRefiner:
             # Derivatives of the product of the two blurs: only the step's direction needs them,
             # and the exact value above sets where the steps end.
             pz, pw = _normal_pdf(za), _normal_pdf(wb)
-            coef_w = (coef @ cw[:, :, None])[:, :, 0]  # Σ_b c F_z / φ(z) for the product
-            coef_z = (cz[:, None, :] @ coef)[:, 0, :]
+            coef_w = (coef @ cw[:, :, None])[:, :, 0]  # Σ_b c Φ(w_b): times φ(z_a), ∂/∂z_a
+            coef_z = (cz[:, None, :] @ coef)[:, 0, :]  # Σ_a c Φ(z_a)
             dvalue_du = -np.einsum("na,na->n", coef_w, pz).astype(np.float64) / su
             dvalue_dv = -np.einsum("nb,nb->n", coef_z, pw).astype(np.float64) / sv
             dvalue_ds = (
