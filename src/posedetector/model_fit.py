@@ -29,6 +29,7 @@ import math
 import numpy as np
 
 from posedetector.camera_model import CameraModel
+from posedetector.refine import bilinear
 
 ITERATIONS = 6
 """Most Gauss-Newton steps from the edge-fitted corners (they start within a few hundredths of a
@@ -114,16 +115,7 @@ def _correction_slice(rho: float) -> np.ndarray:
 
 def _lookup(table: np.ndarray, z: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Bilinear lookup of a (z, w) slice; the correction vanishes beyond its ±5 σ edges."""
-    n = table.shape[0]
-    iz = np.clip((z + _TABLE_HALF) / _TABLE_STEP, 0.0, n - 1.001)
-    iw = np.clip((w + _TABLE_HALF) / _TABLE_STEP, 0.0, n - 1.001)
-    z0, w0 = iz.astype(np.intp), iw.astype(np.intp)
-    fz, fw = iz - z0, iw - w0
-    flat = table.ravel()
-    k = z0 * n + w0
-    top = flat[k] * (1.0 - fw) + flat[k + 1] * fw
-    bottom = flat[k + n] * (1.0 - fw) + flat[k + n + 1] * fw
-    return top * (1.0 - fz) + bottom * fz
+    return bilinear(table, (w + _TABLE_HALF) / _TABLE_STEP, (z + _TABLE_HALF) / _TABLE_STEP)
 
 
 def _window_value(

@@ -73,7 +73,7 @@ def pose_information(
     size_mm = float(np.ptp(target.outline_mm(), axis=0).max())
     # Moves are taken across and along the line of sight: a move along it barely changes the image,
     # and as a sum of large camera-axis moves it would be lost in their finite-difference errors
-    # (off-axis markers got a bound 10x too small).
+    # (off-axis markers got a range bound 4-13x too small).
     range_mm = float(np.linalg.norm(tvec_mm))
     sight = _sight_axes(tvec_mm)  # (3, 3): columns across, across, along
     size_px = camera.fx * size_mm / range_mm

@@ -192,8 +192,9 @@ def _corner_covariance(
     return cov
 
 
-def _bilinear(gray: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Grey levels at sub-pixel positions (x, y) px by bilinear interpolation, edges clamped.
+def bilinear(gray: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Values of the 2-D array ``gray`` at sub-pixel positions (x = column, y = row) by bilinear
+    interpolation, edges clamped.
 
     A few thousand samples per frame: gathering them in numpy beats ``cv2.remap``'s set-up cost.
     """
@@ -333,7 +334,7 @@ class EdgeRefiner:
         half = np.minimum(np.maximum(1.5 * cell + 1.0, 2.0), MAX_HALF_PX)
         s = _UNIT_PROFILE * half[..., None]  # (K, 4, m) px
         s_ = s[:, :, None, :]
-        prof = _bilinear(  # grey levels, (4K, n, m)
+        prof = bilinear(  # grey levels, (4K, n, m)
             gray,
             on_edge[..., 0, None] + s_ * normal[..., 0, None],
             on_edge[..., 1, None] + s_ * normal[..., 1, None],
