@@ -8,7 +8,8 @@ marker and half a cell of its quiet zone, by Gauss-Newton with robust weights, i
 likelihood estimate: on rendered webcam frames of small and mid-sized markers its scatter is
 1.0-1.3x the Cramér-Rao bound, against 2-3.5x for edge profiles (:mod:`posedetector.refine`), so
 it needs a quarter to half the frames for the same precision. Large markers are fitted on a sample
-of their pixels and gain little. It costs 4-15 ms per marker in numpy, so it is not the default.
+of their pixels and gain little. It costs 4-20 ms per marker in numpy (more the larger the
+marker, up to 6000 pixels), so it is not the default.
 
 A pixel's value is the chance that a Gaussian centred on it lands on white. Under perspective the
 cell grid's two directions are not perpendicular in the image, so that Gaussian's coordinates
