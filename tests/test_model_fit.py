@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 
@@ -11,7 +12,7 @@ from posedetector import dictionaries
 from posedetector.bench import pipeline_method
 from posedetector.evaluation import accuracy_frames, evaluate
 from posedetector.markers import MarkerDetector
-from posedetector.model_fit import _correction_slice, _lookup, bivariate_correction, normal_cdf
+from posedetector.model_fit import MARGIN_CELLS, ModelRefiner, render
 from posedetector.pipeline import PosePipeline
 from posedetector.pose import marker_object_points
 from posedetector.settings import TagSettings
@@ -22,29 +23,33 @@ from posedetector.sim.targets import MarkerTarget
 from posedetector.transforms import matrix_to_rvec, rot_x, rvec_to_matrix
 
 
-def test_normal_cdf() -> None:
-    z = np.array([-3.0, -1.0, 0.0, 0.5, 2.0])
-    exact = [0.5 * math.erfc(-x / math.sqrt(2.0)) for x in z]
-    np.testing.assert_allclose(normal_cdf(z), exact, atol=2e-7)
-
-
-@pytest.mark.parametrize("rho", [-0.9, -0.4, 0.0, 0.3, 0.8])
-def test_bivariate_correction(rho: float) -> None:
-    # P(Z < 0, W < 0) = 1/4 + asin(ρ) / 2π, so the correction to Φ(0)Φ(0) is asin(ρ) / 2π.
-    at_zero = bivariate_correction(np.array(0.0), np.array(0.0), rho)
-    assert at_zero == pytest.approx(math.asin(rho) / (2.0 * math.pi), abs=1e-9)
-    # Against sampling, away from the origin.
-    rng = np.random.default_rng(0)
-    a, b = rng.standard_normal((2, 400_000))
-    z, w = a, rho * a + math.sqrt(1.0 - rho * rho) * b
-    sampled = np.mean((z < 0.7) & (w < -0.4)) - normal_cdf(np.array(0.7)) * normal_cdf(np.array(-0.4))
-    assert bivariate_correction(np.array(0.7), np.array(-0.4), rho) == pytest.approx(sampled, abs=3e-3)
-    # The table the fit reads agrees with the quadrature between its nodes (to a tenth of a grey
-    # level on a marker of 150 levels' contrast, at the steepest correlations).
-    pts = rng.uniform(-3.0, 3.0, (2, 200))
-    np.testing.assert_allclose(
-        _lookup(_correction_slice(rho), pts[0], pts[1]), bivariate_correction(pts[0], pts[1], rho), atol=1e-3
-    )
+@pytest.mark.parametrize(
+    ("tilt_deg", "distance_mm", "blur_px"), [(20.0, 600.0, 0.9), (65.0, 500.0, 0.9), (30.0, 300.0, 1.5)]
+)
+def test_prediction_matches_the_renderer(tilt_deg: float, distance_mm: float, blur_px: float) -> None:
+    # The model's picture of a marker, at the true corners and blur, against the project's renderer
+    # (an independent supersampled rasteriser, blurred on its pixels): within 0.7 % of the contrast
+    # RMS and 3 % on any fitted pixel, steep tilt about a diagonal and a shrunk image (cells over
+    # 12 px at 300 mm) included. Corners 0.1 px off give 0.8-1.7 % RMS and 3-7 % at worst.
+    camera = default_camera(1280, 720)
+    tilt_axis = np.array([1.0, 1.0, 0.0]) / math.sqrt(2.0)
+    rvec = matrix_to_rvec(rvec_to_matrix(tilt_axis * math.radians(tilt_deg)) @ FACING_CAMERA)
+    tvec = np.array([30.0, -20.0, distance_mm])
+    target = MarkerTarget("DICT_6X6_250", 7, 50.0)
+    radiance = Renderer(camera, 6).render([Placement(target, rvec, tvec)], 0.6)
+    image = apply_camera(radiance, Effects(blur_px, 0.0, 0.0, 0.0, False), np.random.default_rng(0))
+    truth = camera.project(marker_object_points(50.0), rvec, tvec)
+    cells = dictionaries.marker_cells("DICT_6X6_250", 7)
+    refiner = ModelRefiner(camera)
+    crop, template, per_cell, h = refiner.prepare((image * 255.0).astype(np.float32), truth, cells)
+    predicted = render(template, per_cell, crop, h, blur_px)
+    uv = cv2.perspectiveTransform(crop.plane, np.linalg.inv(h))
+    inside = ((uv > -MARGIN_CELLS) & (uv < 8 + MARGIN_CELLS)).all(axis=2)
+    error = (predicted - crop.image / 255.0)[inside]
+    assert inside.sum() > 500
+    assert (distance_mm < 400.0) == (crop.shrink > 1)
+    assert np.sqrt(np.mean(error**2)) < 0.007
+    assert np.abs(error).max() < 0.03
 
 
 def _corner_errors(refine: str, rvec: np.ndarray, tvec: np.ndarray, draws: int) -> np.ndarray:
@@ -66,7 +71,7 @@ def _corner_errors(refine: str, rvec: np.ndarray, tvec: np.ndarray, draws: int) 
 
 def test_steeply_tilted_small_marker() -> None:
     # 65° of tilt about a diagonal: the cell grid's directions meet at ~50° in the image, where a
-    # product of two one-dimensional blurs misplaces cell corners; the bivariate model does not.
+    # product of two one-dimensional blurs misplaces cell corners; a blur drawn in the image does not.
     tilt_axis = np.array([1.0, 1.0, 0.0]) / math.sqrt(2.0)
     rvec = matrix_to_rvec(rvec_to_matrix(tilt_axis * math.radians(65.0)) @ FACING_CAMERA)
     tvec = np.array([30.0, -20.0, 600.0])
@@ -139,8 +144,6 @@ def test_marker_cells_match_dictionary_bits() -> None:
 
 
 def test_gives_up_instead_of_failing() -> None:
-    from posedetector.model_fit import ModelRefiner
-
     camera = default_camera(640, 480)
     refiner = ModelRefiner(camera)
     image = np.random.default_rng(0).integers(0, 255, (480, 640), dtype=np.uint8)
@@ -153,21 +156,3 @@ def test_gives_up_instead_of_failing() -> None:
     # Off the image's corner, on noise: no exception, and no trusted fit.
     off = np.array([[-40.0, -40.0], [20.0, -40.0], [20.0, 20.0], [-40.0, 20.0]])
     assert refiner.refine(image, off, cells) is None
-
-
-@pytest.mark.parametrize("rho", [0.0, 0.2, -0.35, 0.6, -0.85])
-def test_window_sums_of_the_bivariate_normal(rho: float) -> None:
-    # Series below |ρ| = 0.35, table above: both against direct quadrature, on random windows.
-    from posedetector.model_fit import _window_value
-
-    rng = np.random.default_rng(1)
-    za, wb = (rng.uniform(-4.0, 4.0, (500, 4)) for _ in range(2))
-    coef = rng.integers(-1, 2, (500, 4, 4)).astype(np.float64)
-    cz, cw = normal_cdf(za), normal_cdf(wb)
-    exact = np.einsum(
-        "nab,nab->n",
-        coef,
-        cz[:, :, None] * cw[:, None, :] + bivariate_correction(za[:, :, None], wb[:, None, :], rho, 48),
-    )
-    got = _window_value(coef, za, wb, cz, cw, rho)
-    np.testing.assert_allclose(got, exact, atol=1e-5 if abs(rho) <= 0.35 else 1.5e-3)
