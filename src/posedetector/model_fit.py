@@ -5,19 +5,20 @@ corners (a homography from the marker's cell grid to undistorted image coordinat
 the lens (a Gaussian of σ px) and the grey levels of black and white (each a plane across the
 marker, for uneven light). Fitting those to the marker's pixels and half a cell of its quiet zone,
 by Gauss-Newton with robust weights, is the maximum-likelihood estimate: on rendered webcam frames
-its scatter is 1.0-1.3x the Cramér-Rao bound, against 2-3.5x for edge profiles
+its scatter is 1.0-1.6x the Cramér-Rao bound, against 2-3.7x for edge profiles
 (:mod:`posedetector.refine`), so it needs a quarter to half the frames for the same precision.
 
-The prediction is drawn by OpenCV, in the image: the pattern, a few template pixels per image
-pixel, is remapped through the homography (and the lens distortion) onto a crop round the marker
-at 2x2 points per pixel, averaged over each pixel's area and blurred. That is exact for a
-Gaussian blur whatever the perspective (under a steep tilt the grid's directions are far from
+The prediction is drawn by OpenCV, in the image: the pattern, one template pixel per drawn point,
+is remapped through the homography (and the lens distortion) onto a crop round the marker at 2x2
+points per pixel, blurred there and averaged over each pixel's area. That is exact for a Gaussian
+blur whatever the perspective (under a steep tilt the grid's directions are far from
 perpendicular in the image, which a product of two one-dimensional blurs gets wrong), and runs at
 C speed. A step moves the pattern under the pixels, so the Jacobian is the prediction's gradient
 times each pixel's motion; a Gaussian's change with its σ is σ times the Laplacian of the blurred
-image. Markers with cells over 8 px are fitted on the image shrunk by an integer factor (their
+image. Markers with cells over 12 px are fitted on the image shrunk by an integer factor (their
 pixels' areas averaged), so the cost stops growing with the marker's size: such markers are
-measured to hundredths of a millimetre either way.
+measured to hundredths of a millimetre either way. It costs 2-3.3x OpenCV's detection per frame of
+three markers, mostly the fixed cost of each step's calls.
 
 The edge fit starts it and checks it: where the two disagree beyond the edge fit's own
 uncertainty, the image is not what the model describes (a sharpened JPEG, a quiet zone of another
@@ -41,6 +42,8 @@ MARGIN_CELLS = 0.5
 """Quiet zone used round the marker, in cells: beyond it the background may blur in."""
 FLAT_SAMPLE = 4
 """One in this many pixels where the prediction is flat is kept, for the grey levels."""
+BUSY = 0.005
+"""Flat: the prediction changes by less than this share of the contrast per px (along x plus y)."""
 SUBPIXELS = 2
 """Points per image pixel along x and y at which the pattern is drawn before each (working) pixel
 is averaged; at most MAX_SUBPIXELS per working pixel of a shrunk image."""
@@ -250,7 +253,7 @@ class ModelRefiner:
                 # only, one in FLAT_SAMPLE), chosen once on the first prediction.
                 uv = cv2.perspectiveTransform(crop.plane, hinv).reshape(-1, 2)
                 inside = ((uv > -MARGIN_CELLS) & (uv < n + MARGIN_CELLS)).all(axis=1)
-                busy = inside & (np.abs(grad_x).ravel() + np.abs(grad_y).ravel() > 0.005 * crop.shrink)
+                busy = inside & (np.abs(grad_x).ravel() + np.abs(grad_y).ravel() > BUSY * crop.shrink)
                 flat = np.flatnonzero(inside & ~busy)[::FLAT_SAMPLE]
                 sel = np.sort(np.concatenate([np.flatnonzero(busy), flat]))
                 count = len(sel)
