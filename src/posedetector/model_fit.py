@@ -93,7 +93,7 @@ def _entry_jacobian(uv: np.ndarray, xy: np.ndarray, h: np.ndarray) -> np.ndarray
     return out
 
 
-@functools.lru_cache(maxsize=64)
+@functools.lru_cache(maxsize=16)  # up to ~2 MB each (48 px per cell): a few markers' sizes and ids
 def _template(cells: bytes, n: int, per_cell: int) -> np.ndarray:
     """The pattern (1 white) with two white rings of quiet zone, ``per_cell`` px per cell, float32."""
     grid = np.pad(np.frombuffer(cells, dtype=np.float32).reshape(n, n), 2, constant_values=1.0)
