@@ -42,7 +42,7 @@ def test_prediction_matches_the_renderer(tilt_deg: float, distance_mm: float, bl
     cells = dictionaries.marker_cells("DICT_6X6_250", 7)
     refiner = ModelRefiner(camera)
     crop, template, per_cell, h = refiner.prepare((image * 255.0).astype(np.float32), truth, cells)
-    predicted = render(template, per_cell, crop, h, blur_px)
+    predicted = render(template, per_cell, crop, np.linalg.inv(h), blur_px)
     uv = cv2.perspectiveTransform(crop.plane, np.linalg.inv(h))
     inside = ((uv > -MARGIN_CELLS) & (uv < 8 + MARGIN_CELLS)).all(axis=2)
     error = (predicted - crop.image / 255.0)[inside]

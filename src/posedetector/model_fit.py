@@ -76,6 +76,11 @@ def _homography(corners: np.ndarray, n: int) -> np.ndarray:
     return np.append(np.linalg.solve(a, b), 1.0).reshape(3, 3)
 
 
+def _sides(corners: np.ndarray) -> np.ndarray:
+    """Lengths (4,) of a quadrilateral's sides, px."""
+    return np.sqrt(((corners - np.roll(corners, -1, axis=0)) ** 2).sum(axis=1))
+
+
 def _apply(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
     p = pts @ h[:, :2].T + h[:, 2]
     return p[:, :2] / p[:, 2:3]
@@ -140,14 +145,17 @@ class _Crop:
         return working * self.shrink + np.array(self.origin)
 
 
-def render(template: np.ndarray, per_cell: int, crop: _Crop, h: np.ndarray, sigma_px: float) -> np.ndarray:
+def render(
+    template: np.ndarray, per_cell: int, crop: _Crop, plane_to_grid: np.ndarray, sigma_px: float
+) -> np.ndarray:
     """The marker's blurred pattern (0 black .. 1 white) on ``crop``'s working pixels, for the
-    homography ``h`` (cell grid → undistorted plane) and a Gaussian blur of ``sigma_px`` image px."""
+    homography ``plane_to_grid`` (undistorted plane → cell grid, the inverse of the marker's) and a
+    Gaussian blur of ``sigma_px`` image px."""
     # Template pixel k covers cells [k, k + 1) / per_cell of the padded grid: centres at +0.5.
     to_template = np.array(
         [[per_cell, 0, 2 * per_cell - 0.5], [0, per_cell, 2 * per_cell - 0.5], [0, 0, 1.0]]
     )
-    maps = cv2.perspectiveTransform(crop.fine_plane, to_template @ np.linalg.inv(h))
+    maps = cv2.perspectiveTransform(crop.fine_plane, to_template @ plane_to_grid)
     drawn = cv2.remap(template, maps, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=1.0)
     # Blurred before the pixels' areas are averaged: a Gaussian of under a pixel is poorly sampled
     # on the pixels themselves.
@@ -204,13 +212,14 @@ class ModelRefiner:
         ``corners_px``; None when the marker is too small or off the image."""
         n = cells.shape[0]
         start = np.asarray(corners_px, np.float64).reshape(4, 2)
-        side_px = float(np.sqrt(((start - np.roll(start, -1, axis=0)) ** 2).sum(axis=1)).min())
+        sides = _sides(start)
+        side_px = float(sides.min())
         if not np.isfinite(start).all() or side_px < 2.0 * n:
             return None
         h = _homography(self.to_plane(start), n)
         m = MARGIN_CELLS
         ring = self.to_pixels(_apply(h, np.array([[-m, -m], [n + m, -m], [n + m, n + m], [-m, n + m]])))
-        cell_px = float(np.sqrt(((start - np.roll(start, -1, axis=0)) ** 2).sum(axis=1)).max()) / n
+        cell_px = float(sides.max()) / n
         shrink = max(1, int(cell_px // (MAX_CELL_PX / 2.0))) if cell_px > MAX_CELL_PX else 1
         height, width = gray.shape
         pad = PAD_PX * shrink
@@ -245,7 +254,7 @@ class ModelRefiner:
         for iteration in range(ITERATIONS):
             h = np.append(theta, 1.0).reshape(3, 3)
             hinv = np.linalg.inv(h)
-            pred = render(template, per_cell, crop, h, sigma)
+            pred = render(template, per_cell, crop, hinv, sigma)
             grad_x = cv2.Sobel(pred, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
             grad_y = cv2.Sobel(pred, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
             if sel is None:
@@ -321,7 +330,7 @@ class ModelRefiner:
         h = np.append(theta, 1.0).reshape(3, 3)
         plane_corners = _apply(h, square)
         corners = self.to_pixels(plane_corners)
-        side_px = float(np.sqrt(((start - np.roll(start, -1, axis=0)) ** 2).sum(axis=1)).min())
+        side_px = float(_sides(start).min())
         move = float(np.abs(corners - start).max())
         if not np.isfinite(corners).all() or move > max(1.0, MAX_MOVE_CELLS * side_px / n):
             return None
