@@ -132,8 +132,12 @@ def test_faults_are_messages_and_the_servos_are_made_safe(settings_path: Path) -
                 assert other.display
                 other.value = url
                 other.focus()
+                before = screen.session
                 await pilot.press("enter")
-                assert screen.following
+                # Enter started a session for this port. (Not `screen.following`: on a fast run the
+                # fault can already have stopped it by the time the key press returns.)
+                assert screen.session is not before and screen.session is not None
+                assert screen.session.config.port == url
                 assert screen.query_one("#protocol", Select).value == url[6:].split("?")[0]
                 await wait_for(pilot, lambda: not screen.following, timeout_s=20, what=f"the fault of {url}")
                 status = widget_text(app, "#follow-status")
