@@ -248,6 +248,7 @@ class ModelRefiner:
         fy = (self.camera.fy if self.camera is not None else 1.0) / crop.shrink
         square = np.array([[0.0, 0.0], [n, 0.0], [n, n], [0.0, n]])
         theta = h.ravel()[:8].copy()
+        plane_corners = _apply(h, square)
         sigma = self._sigma_px  # px: the blur beyond the pixel's own area
         result = None
         sel: np.ndarray | None = None
@@ -317,18 +318,17 @@ class ModelRefiner:
             weighted = scaled * weight[:, None]
             normal = weighted.T @ scaled
             step = np.linalg.solve(normal, weighted.T @ residual) / norm
-            before = _apply(h, square)
             theta = theta + step[:8]
             sigma = float(np.clip(sigma + step[8], 0.3, MAX_SIGMA_PX))
             result = (normal, norm, noise)
             # Converged: no corner moves 3 thousandths of a pixel, the blur a hundredth.
-            moved = np.abs(_apply(np.append(theta, 1.0).reshape(3, 3), square) - before)
+            before, plane_corners = plane_corners, _apply(np.append(theta, 1.0).reshape(3, 3), square)
+            moved = np.abs(plane_corners - before)
             if iteration >= 1 and (moved * [fx, fy]).max() * crop.shrink < 3e-3 and abs(step[8]) < 0.01:
                 break
         if result is None:
             return None
         h = np.append(theta, 1.0).reshape(3, 3)
-        plane_corners = _apply(h, square)
         corners = self.to_pixels(plane_corners)
         side_px = float(_sides(start).min())
         move = float(np.abs(corners - start).max())
