@@ -42,7 +42,8 @@ def test_prediction_matches_the_renderer(tilt_deg: float, distance_mm: float, bl
     cells = dictionaries.marker_cells("DICT_6X6_250", 7)
     refiner = ModelRefiner(camera)
     crop, template, per_cell, h = refiner.prepare((image * 255.0).astype(np.float32), truth, cells)
-    predicted = render(template, per_cell, crop, np.linalg.inv(h), blur_px)
+    white, beyond = render(template, per_cell, crop, np.linalg.inv(h), blur_px).transpose(2, 0, 1)
+    predicted = white + 0.6 * beyond  # black 0, white 1, the background 0.6
     uv = cv2.perspectiveTransform(crop.plane, np.linalg.inv(h))
     inside = ((uv > -MARGIN_CELLS) & (uv < 8 + MARGIN_CELLS)).all(axis=2)
     error = (predicted - crop.image / 255.0)[inside]
@@ -156,3 +157,27 @@ def test_gives_up_instead_of_failing() -> None:
     # Off the image's corner, on noise: no exception, and no trusted fit.
     off = np.array([[-40.0, -40.0], [20.0, -40.0], [20.0, 20.0], [-40.0, 20.0]])
     assert refiner.refine(image, off, cells) is None
+
+
+@pytest.mark.parametrize("background", [0.1, 0.6, 1.0])
+def test_background_beyond_a_narrow_quiet_zone_does_not_bias(background: float) -> None:
+    # Cells of 6 px under a blur of σ 2 px: what lies beyond the one-cell quiet zone blurs into
+    # the half cell of it that is fitted. Fitting that region's level keeps the corners' bias
+    # (mean error over 16 frames) under 0.04 px on a dark, grey or white background; taking it for
+    # white, as the version before did, left 0.07 px on the dark one and 0.04 on the grey.
+    camera = default_camera(1280, 720)
+    rvec = matrix_to_rvec(rot_x(30.0) @ FACING_CAMERA)
+    tvec = np.array([20.0, 10.0, 900.0])
+    target = MarkerTarget("DICT_6X6_250", 7, 50.0)
+    radiance = Renderer(camera, 4).render([Placement(target, rvec, tvec)], background)
+    truth = camera.project(marker_object_points(50.0), rvec, tvec)
+    detector = MarkerDetector("DICT_6X6_250", "model")
+    rng = np.random.default_rng(1)
+    errors = []
+    for _ in range(16):
+        found = detector.detect(
+            to_uint8(apply_camera(radiance, Effects(2.0, 0.015, 0.012, 0.0), rng)), camera
+        )
+        assert [d.marker_id for d in found] == [7]
+        errors.append(found[0].corners_px - truth)
+    assert np.abs(np.mean(errors, axis=0)).max() < 0.04

@@ -3,7 +3,8 @@
 Once a marker is decoded its pattern is known cell by cell. Its image is then predicted by four
 corners (a homography from the marker's cell grid to undistorted image coordinates), the blur of
 the lens (a Gaussian of σ px) and the grey levels of black and white (each a plane across the
-marker, for uneven light). Fitting those to the marker's pixels and half a cell of its quiet zone,
+marker, for uneven light) and, where it blurs into the fitted pixels, of what lies beyond a
+one-cell quiet zone. Fitting those to the marker's pixels and half a cell of its quiet zone,
 by Gauss-Newton with robust weights, is the maximum-likelihood estimate: on rendered webcam frames
 its scatter is 1.0-1.6x the Cramér-Rao bound, against 2-3.7x for edge profiles
 (:mod:`posedetector.refine`), so it needs a quarter to half the frames for the same precision.
@@ -39,7 +40,11 @@ ITERATIONS = 6
 """Most Gauss-Newton steps from the edge-fitted corners (they start within a few hundredths of a
 pixel); two or three usually converge."""
 MARGIN_CELLS = 0.5
-"""Quiet zone used round the marker, in cells: beyond it the background may blur in."""
+"""Quiet zone used round the marker, in cells."""
+BEYOND_SHARE = 0.01
+"""The background's level is fitted where it blurs into some fitted pixel by more than this share
+(of its step from the quiet zone's white): markers with narrow cells. The quiet zone is taken as
+one cell wide, the narrowest allowed; where it is wider, the fitted level comes out near white."""
 FLAT_SAMPLE = 4
 """One in this many pixels where the prediction is flat is kept, for the grey levels."""
 BUSY = 0.005
@@ -76,6 +81,12 @@ def _homography(corners: np.ndarray, n: int) -> np.ndarray:
     return np.append(np.linalg.solve(a, b), 1.0).reshape(3, 3)
 
 
+def _across(corners: np.ndarray) -> np.ndarray:
+    """Widths (4,) of a quadrilateral across each side: from its middle to the opposite side's, px."""
+    mids = (corners + np.roll(corners, -1, axis=0)) / 2.0
+    return np.sqrt(((mids - np.roll(mids, -2, axis=0)) ** 2).sum(axis=1))
+
+
 def _sides(corners: np.ndarray) -> np.ndarray:
     """Lengths (4,) of a quadrilateral's sides, px."""
     return np.sqrt(((corners - np.roll(corners, -1, axis=0)) ** 2).sum(axis=1))
@@ -98,12 +109,22 @@ def _entry_jacobian(uv: np.ndarray, xy: np.ndarray, h: np.ndarray) -> np.ndarray
     return out
 
 
-@functools.lru_cache(maxsize=16)  # up to ~2 MB each (48 px per cell): a few markers' sizes and ids
+@functools.lru_cache(maxsize=16)  # up to ~4 MB each (48 px per cell): a few markers' sizes and ids
 def _template(cells: bytes, n: int, per_cell: int) -> np.ndarray:
-    """The pattern (1 white) with two white rings of quiet zone, ``per_cell`` px per cell, float32."""
-    grid = np.pad(np.frombuffer(cells, dtype=np.float32).reshape(n, n), 2, constant_values=1.0)
+    """Two channels, ``per_cell`` px per cell, float32, over the marker and two rings of cells round
+    it: the white of the pattern and of a one-cell quiet zone (1 white), and what lies beyond that
+    quiet zone (1 there)."""
+    white = np.pad(np.frombuffer(cells, dtype=np.float32).reshape(n, n), 1, constant_values=1.0)
+    white = np.pad(white, 1, constant_values=0.0)
+    beyond = np.pad(np.zeros((n + 2, n + 2), np.float32), 1, constant_values=1.0)
     size = (n + 4) * per_cell
-    return cv2.resize(grid, (size, size), interpolation=cv2.INTER_NEAREST)
+    return cv2.resize(np.dstack([white, beyond]), (size, size), interpolation=cv2.INTER_NEAREST)
+
+
+@functools.lru_cache(maxsize=16)
+def _all_white_beyond(cells: bytes, n: int, per_cell: int) -> np.ndarray:
+    """One channel: the pattern with white everywhere round it (no background in reach)."""
+    return np.ascontiguousarray(_template(cells, n, per_cell).sum(axis=2))
 
 
 class _Crop:
@@ -148,15 +169,23 @@ class _Crop:
 def render(
     template: np.ndarray, per_cell: int, crop: _Crop, plane_to_grid: np.ndarray, sigma_px: float
 ) -> np.ndarray:
-    """The marker's blurred pattern (0 black .. 1 white) on ``crop``'s working pixels, for the
-    homography ``plane_to_grid`` (undistorted plane → cell grid, the inverse of the marker's) and a
-    Gaussian blur of ``sigma_px`` image px."""
+    """The marker's blurred template on ``crop``'s working pixels, for the homography
+    ``plane_to_grid`` (undistorted plane → cell grid, the inverse of the marker's) and a Gaussian
+    blur of ``sigma_px`` image px: (H, W, 2) for a template of two channels (see ``_template``),
+    (H, W) for one."""
     # Template pixel k covers cells [k, k + 1) / per_cell of the padded grid: centres at +0.5.
     to_template = np.array(
         [[per_cell, 0, 2 * per_cell - 0.5], [0, per_cell, 2 * per_cell - 0.5], [0, 0, 1.0]]
     )
     maps = cv2.perspectiveTransform(crop.fine_plane, to_template @ plane_to_grid)
-    drawn = cv2.remap(template, maps, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=1.0)
+    drawn = cv2.remap(
+        template,
+        maps,
+        None,
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=(0.0, 1.0) if template.ndim == 3 else 1.0,
+    )
     # Blurred before the pixels' areas are averaged: a Gaussian of under a pixel is poorly sampled
     # on the pixels themselves.
     blurred = cv2.GaussianBlur(drawn, (0, 0), sigma_px * crop.subpixels / crop.shrink)
@@ -242,6 +271,7 @@ class ModelRefiner:
         if prepared is None:
             return None
         crop, template, per_cell, h = prepared
+        key = (np.ascontiguousarray(cells, np.float32).tobytes(), n, per_cell)
         start = np.asarray(corners_px, np.float64).reshape(4, 2)
         # A working px per plane unit (the plane is x/z, y/z), along x and y.
         fx = (self.camera.fx if self.camera is not None else 1.0) / crop.shrink
@@ -250,20 +280,29 @@ class ModelRefiner:
         theta = h.ravel()[:8].copy()
         plane_corners = _apply(h, square)
         sigma = self._sigma_px  # px: the blur beyond the pixel's own area
+        # What lies beyond the quiet zone (the background) blurs into the fitted pixels where cells
+        # are narrow: then the first step draws it as a channel of its own and fits its level, and
+        # later steps draw the template with that level in it (one channel is half the work).
+        across_px = _across(start).min() / n / crop.shrink  # narrowest cell, working px
+        reach = math.sqrt(sigma**2 / crop.shrink**2 + 1.0 / 12.0)  # blur and pixel area, working px
+        beyond = 0.5 * math.erfc(MARGIN_CELLS * across_px / (reach * math.sqrt(2.0))) > BEYOND_SHARE
+        drawn = template if beyond else _all_white_beyond(*key)
         result = None
         sel: np.ndarray | None = None
         for iteration in range(ITERATIONS):
             h = np.append(theta, 1.0).reshape(3, 3)
             hinv = np.linalg.inv(h)
-            pred = render(template, per_cell, crop, hinv, sigma)
-            grad_x = cv2.Sobel(pred, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
-            grad_y = cv2.Sobel(pred, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
+            pred = render(drawn, per_cell, crop, hinv, sigma)
+            two = pred.ndim == 3
+            channels = 2 if two else 1
+            grad_x = cv2.Sobel(pred, cv2.CV_32F, 1, 0, ksize=3, scale=0.125).reshape(-1, channels)
+            grad_y = cv2.Sobel(pred, cv2.CV_32F, 0, 1, ksize=3, scale=0.125).reshape(-1, channels)
             if sel is None:
                 # The fitted pixels: inside the quiet-zone ring and not flat (those for the levels
                 # only, one in FLAT_SAMPLE), chosen once on the first prediction.
                 uv = cv2.perspectiveTransform(crop.plane, hinv).reshape(-1, 2)
                 inside = ((uv > -MARGIN_CELLS) & (uv < n + MARGIN_CELLS)).all(axis=1)
-                busy = inside & (np.abs(grad_x).ravel() + np.abs(grad_y).ravel() > BUSY * crop.shrink)
+                busy = inside & (np.abs(grad_x[:, 0]) + np.abs(grad_y[:, 0]) > BUSY * crop.shrink)
                 flat = np.flatnonzero(inside & ~busy)[::FLAT_SAMPLE]
                 sel = np.sort(np.concatenate([np.flatnonzero(busy), flat]))
                 count = len(sel)
@@ -275,21 +314,25 @@ class ModelRefiner:
                 span = float(max(crop.width, crop.height))
                 gx = (sel % crop.width - 0.5 * crop.width) / span
                 gy = (sel // crop.width - 0.5 * crop.height) / span
-                basis = np.empty((count, 6))
+                basis = np.zeros((count, 6 + channels - 1))
                 basis[:, 0], basis[:, 1], basis[:, 2] = 1.0, gx, gy
                 weight = np.ones(count)
-                jac = np.empty((count, 15))
-            value = pred.ravel()[sel].astype(np.float64)
-            # Grey levels: black and white each a plane across the marker (linear given the rest).
-            basis[:, 3] = value
-            np.multiply(gx, value, out=basis[:, 4])
-            np.multiply(gy, value, out=basis[:, 5])
+                jac = np.empty((count, 9 + basis.shape[1]))
+            value = pred.reshape(-1, channels)[sel].astype(np.float64)
+            # Grey levels: black and white each a plane across the marker, the background one level
+            # (linear given the rest).
+            basis[:, 3] = value[:, 0]
+            np.multiply(gx, value[:, 0], out=basis[:, 4])
+            np.multiply(gy, value[:, 0], out=basis[:, 5])
+            if two:
+                basis[:, 6] = value[:, 1]
             lw = basis * weight[:, None]
             levels = np.linalg.solve(lw.T @ basis, lw.T @ obs)
             if levels[3] <= 0:  # no contrast, or inverted: not this marker
                 return None
             residual = obs - basis @ levels
             contrast = levels[3] + levels[4] * gx + levels[5] * gy
+            other = levels[6] if two else 0.0  # the background's step from black
             # Robust weights: Huber at 2 robust σ; far outliers (an occluder, a reflection) dropped.
             used = np.abs(residual[weight > 0])
             if len(used) < 8 * n:
@@ -303,14 +346,20 @@ class ModelRefiner:
             u = (hinv[0, 0] * px + hinv[0, 1] * py + hinv[0, 2]) / d
             v = (hinv[1, 0] * px + hinv[1, 1] * py + hinv[1, 2]) / d
             den = h[2, 0] * u + h[2, 1] * v + 1.0
-            along_x = -contrast * grad_x.ravel()[sel] * fx / den
-            along_y = -contrast * grad_y.ravel()[sel] * fy / den
+            # The picture's gradient: each channel's times its level.
+            slope_x, slope_y = contrast * grad_x[sel, 0], contrast * grad_y[sel, 0]
+            if two:
+                slope_x += other * grad_x[sel, 1]
+                slope_y += other * grad_y[sel, 1]
+            along_x = -slope_x * fx / den
+            along_y = -slope_y * fy / den
             back = -(along_x * px + along_y * py)
             jac[:, 0], jac[:, 1], jac[:, 2] = along_x * u, along_x * v, along_x
             jac[:, 3], jac[:, 4], jac[:, 5] = along_y * u, along_y * v, along_y
             jac[:, 6], jac[:, 7] = back * u, back * v
-            lap = cv2.Laplacian(pred, cv2.CV_32F, ksize=1)
-            jac[:, 8] = contrast * (sigma / crop.shrink**2) * lap.ravel()[sel]  # ∂/∂σ = σ∇² (image px)
+            lap = cv2.Laplacian(pred, cv2.CV_32F, ksize=1).reshape(-1, channels)[sel]
+            curvature = contrast * lap[:, 0] + (other * lap[:, 1] if two else 0.0)
+            jac[:, 8] = curvature * (sigma / crop.shrink**2)  # ∂/∂σ = σ∇² (image px)
             jac[:, 9:] = basis
             # H's entries differ by orders of magnitude: solve with unit columns.
             norm = np.sqrt((jac * jac).sum(axis=0)) + 1e-300
@@ -321,6 +370,10 @@ class ModelRefiner:
             theta = theta + step[:8]
             sigma = float(np.clip(sigma + step[8], 0.3, MAX_SIGMA_PX))
             result = (normal, norm, noise)
+            if two:  # from now on one channel, the background at the level just fitted, in white's units
+                share = np.float32(levels[6] / levels[3])
+                drawn = np.ascontiguousarray(template[..., 0] + share * template[..., 1])
+                basis, jac = np.ascontiguousarray(basis[:, :6]), np.empty((count, 15))
             # Converged: no corner moves 3 thousandths of a pixel, the blur a hundredth.
             before, plane_corners = plane_corners, _apply(np.append(theta, 1.0).reshape(3, 3), square)
             moved = np.abs(plane_corners - before)
