@@ -85,6 +85,20 @@ def test_bound_off_axis_is_not_lost_in_finite_differences() -> None:
     assert 0.6 < off_axis / on_axis < 1.6
 
 
+def test_dimmer_light_loosens_the_bound() -> None:
+    # With read noise only, half the light halves the contrast against the same noise: twice the
+    # scatter. With shot noise too, the noise drops with the light, so less than twice.
+    read_only = Effects(0.9, 0.015, 0.0, 0.0, False)
+    full = np.linalg.inv(pose_information(CAMERA, TARGET, RVEC, TVEC, read_only))
+    half = np.linalg.inv(pose_information(CAMERA, TARGET, RVEC, TVEC, read_only, gain=0.5))
+    assert np.sqrt(np.diag(half) / np.diag(full)) == pytest.approx(2.0, rel=0.02)
+    shot = np.linalg.inv(pose_information(CAMERA, TARGET, RVEC, TVEC, WEBCAM, gain=0.5))
+    ratio = np.sqrt(
+        np.diag(shot) / np.diag(np.linalg.inv(pose_information(CAMERA, TARGET, RVEC, TVEC, WEBCAM)))
+    )
+    assert (ratio > 1.6).all() and (ratio < 1.95).all()
+
+
 def test_error_floor_scales_with_the_bound(bound) -> None:
     # Depth dominates a near-frontal view's error, so its p90 is that of one normal variable.
     floor = error_floor([(CAMERA, TARGET, RVEC, TVEC)], WEBCAM, draws=4000)

@@ -394,8 +394,9 @@ def accuracy_floor(
     """For the accuracy scenarios at each resolution, what a method at the Cramér–Rao bound would
     score beside what ours scores, on the same frames (those of ``bench --accuracy``).
 
-    The bound is computed without the frames' uneven light and clutter, so it is a little
-    optimistic: a method that meets the goals must come at least this close to it.
+    Each marker's bound has the frame's uneven light at the marker's centre, but a grey
+    background instead of the clutter: a method that meets the goals must come at least this close
+    to it.
     """
     rows = []
     for sc in scenarios or [s for s in SCENARIOS if s.name in RESOLUTIONS]:
@@ -404,7 +405,7 @@ def accuracy_floor(
             n_frames, sc.width, sc.height, seed=1, side_mm=sc.side_mm, dictionary=sc.dictionary
         )
         views = [
-            (f.camera, MarkerTarget(f.dictionary, i, f.side_mm), rv, tv)
+            (f.camera, MarkerTarget(f.dictionary, i, f.side_mm), rv, tv, f.gain[i])
             for f in frames
             for i, (rv, tv) in f.truth.items()
         ]

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -35,6 +35,8 @@ class TruthFrame:
     truth: dict[int, tuple[np.ndarray, np.ndarray]]
     """marker2cam (rvec, tvec mm) per id; empty for marker-free clutter frames."""
     cluttered: bool
+    gain: dict[int, float] = field(default_factory=dict)
+    """The uneven light's gain (1 = full) at each marker's centre."""
 
 
 def random_marker_pose(
@@ -120,10 +122,15 @@ def accuracy_frames(
                     -1,
                     cv2.LINE_AA,
                 )
-        img = to_uint8(
-            apply_camera(radiance, effects, rng, lighting_field(width, height, effects.lighting, rng))
-        )
-        frames.append(TruthFrame(img, camera, dictionary, side_mm, truth, cluttered))
+        light = lighting_field(width, height, effects.lighting, rng)
+        img = to_uint8(apply_camera(radiance, effects, rng, light))
+        gain = {}
+        for i, (rv, tv) in truth.items():
+            x, y = camera.project(np.zeros((1, 3)), rv, tv)[0]
+            gain[i] = float(
+                light[min(max(int(round(y)), 0), height - 1), min(max(int(round(x)), 0), width - 1)]
+            )
+        frames.append(TruthFrame(img, camera, dictionary, side_mm, truth, cluttered, gain))
     return frames
 
 

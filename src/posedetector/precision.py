@@ -60,8 +60,12 @@ def pose_information(
     effects: Effects,
     background: float = 0.6,
     supersample: int = 6,
+    gain: float = 1.0,
 ) -> np.ndarray:
     """(6, 6) Fisher information of (turn about x, y, z in rad; x, y, z in mm) from one frame.
+
+    ``gain`` dims the scene (uneven light, taken as even across the marker) before the blur and
+    the noise, as in the rendered frames.
 
     The steps of the central differences move edges by about a quarter of a pixel: small enough
     for blurred edges to change linearly, large enough that the supersampled coverage of a
@@ -84,7 +88,7 @@ def pose_information(
 
     def expected(d: np.ndarray) -> np.ndarray:
         rv, tv = _perturbed(rvec, tvec_mm, np.concatenate([d[:3], sight @ d[3:]]))
-        img = renderer.render([Placement(target, rv, tv)], background)
+        img = renderer.render([Placement(target, rv, tv)], background) * np.float32(gain)
         return apply_camera(img, blur_only, np.random.default_rng(0)).astype(np.float64)
 
     weight = 1.0 / (noise_sigma(expected(np.zeros(6)), effects) ** 2 + _QUANTIZATION_VAR)
@@ -166,8 +170,11 @@ class ErrorFloor:
     views: int
 
 
-View = tuple[CameraModel, Target, np.ndarray, np.ndarray]
-"""(camera, target, marker2cam rvec rad, tvec mm)."""
+View = (
+    tuple[CameraModel, Target, np.ndarray, np.ndarray]
+    | tuple[CameraModel, Target, np.ndarray, np.ndarray, float]
+)
+"""(camera, target, marker2cam rvec rad, tvec mm) and, optionally, the light's gain on it."""
 
 
 def error_floor(views: Iterable[View], effects: Effects, draws: int = 200, seed: int = 0) -> ErrorFloor:
@@ -179,8 +186,10 @@ def error_floor(views: Iterable[View], effects: Effects, draws: int = 200, seed:
     """
     rng = np.random.default_rng(seed)
     t_err, rot_err = [], []
-    for camera, target, rvec, tvec in views:
-        cov = np.linalg.inv(pose_information(camera, target, rvec, tvec, effects))
+    for camera, target, rvec, tvec, *gain in views:
+        cov = np.linalg.inv(
+            pose_information(camera, target, rvec, tvec, effects, gain=gain[0] if gain else 1.0)
+        )
         d = rng.standard_normal((draws, 6)) @ np.linalg.cholesky(cov).T
         t_err.append(np.linalg.norm(d[:, 3:], axis=1))
         rot_err.append(np.degrees(np.linalg.norm(d[:, :3], axis=1)))  # small turns: angle = |turn|
