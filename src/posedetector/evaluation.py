@@ -126,10 +126,8 @@ def accuracy_frames(
         img = to_uint8(apply_camera(radiance, effects, rng, light))
         gain = {}
         for i, (rv, tv) in truth.items():
-            x, y = camera.project(np.zeros((1, 3)), rv, tv)[0]
-            gain[i] = float(
-                light[min(max(int(round(y)), 0), height - 1), min(max(int(round(x)), 0), width - 1)]
-            )
+            x, y = np.clip(np.rint(camera.project(np.zeros((1, 3)), rv, tv)[0]), 0, [width - 1, height - 1])
+            gain[i] = float(light[int(y), int(x)])
         frames.append(TruthFrame(img, camera, dictionary, side_mm, truth, cluttered, gain))
     return frames
 

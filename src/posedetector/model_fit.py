@@ -109,7 +109,7 @@ def _entry_jacobian(uv: np.ndarray, xy: np.ndarray, h: np.ndarray) -> np.ndarray
     return out
 
 
-@functools.lru_cache(maxsize=16)  # up to ~4 MB each (48 px per cell): a few markers' sizes and ids
+@functools.lru_cache(maxsize=16)  # up to ~2.7 MB each (48 px per cell): a few markers' sizes and ids
 def _template(cells: bytes, n: int, per_cell: int) -> np.ndarray:
     """Two channels, ``per_cell`` px per cell, float32, over the marker and two rings of cells round
     it: the white of the pattern and of a one-cell quiet zone (1 white), and what lies beyond that
@@ -121,7 +121,7 @@ def _template(cells: bytes, n: int, per_cell: int) -> np.ndarray:
     return cv2.resize(np.dstack([white, beyond]), (size, size), interpolation=cv2.INTER_NEAREST)
 
 
-@functools.lru_cache(maxsize=16)
+@functools.lru_cache(maxsize=16)  # up to ~1.3 MB each
 def _all_white_beyond(cells: bytes, n: int, per_cell: int) -> np.ndarray:
     """One channel: the pattern with white everywhere round it (no background in reach)."""
     return np.ascontiguousarray(_template(cells, n, per_cell).sum(axis=2))
