@@ -12,7 +12,7 @@ from posedetector import dictionaries
 from posedetector.bench import pipeline_method
 from posedetector.evaluation import accuracy_frames, evaluate
 from posedetector.markers import MarkerDetector
-from posedetector.model_fit import MARGIN_CELLS, ModelRefiner, render
+from posedetector.model_fit import MARGIN_CELLS, ModelRefiner, _Crop, render, template
 from posedetector.pipeline import PosePipeline
 from posedetector.pose import marker_object_points
 from posedetector.settings import TagSettings
@@ -41,8 +41,9 @@ def test_prediction_matches_the_renderer(tilt_deg: float, distance_mm: float, bl
     truth = camera.project(marker_object_points(50.0), rvec, tvec)
     cells = dictionaries.marker_cells("DICT_6X6_250", 7)
     refiner = ModelRefiner(camera)
-    crop, template, per_cell, h = refiner.prepare((image * 255.0).astype(np.float32), truth, cells)
-    white, beyond = render(template, per_cell, crop, np.linalg.inv(h), blur_px).transpose(2, 0, 1)
+    crop, per_cell, h = refiner.prepare((image * 255.0).astype(np.float32), truth, cells)
+    drawn = template(cells, per_cell, beyond=True)
+    white, beyond = render(drawn, per_cell, crop, np.linalg.inv(h), blur_px).transpose(2, 0, 1)
     predicted = white + 0.6 * beyond  # black 0, white 1, the background 0.6
     uv = cv2.perspectiveTransform(crop.plane, np.linalg.inv(h))
     inside = ((uv > -MARGIN_CELLS) & (uv < 8 + MARGIN_CELLS)).all(axis=2)
@@ -181,3 +182,22 @@ def test_background_beyond_a_narrow_quiet_zone_does_not_bias(background: float) 
         assert [d.marker_id for d in found] == [7]
         errors.append(found[0].corners_px - truth)
     assert np.abs(np.mean(errors, axis=0)).max() < 0.04
+
+
+@pytest.mark.parametrize("shrink", [1, 2])
+@pytest.mark.parametrize("box", [(96, 64, 160, 120), (97, 61, 161, 125), (600, 440, 640, 480)])
+def test_crop_plane_is_the_undistorted_pixel_centres(shrink: int, box: tuple[int, int, int, int]) -> None:
+    # Crops on the node grid read the refiner's nodes worked out once, others their own; both must
+    # put each working pixel (the average of shrink x shrink pixels) where the lens says, between
+    # the outermost nodes (the outer 2 px are padding, never fitted).
+    camera = default_camera(640, 480)
+    refiner = ModelRefiner(camera)
+    x0, y0, x1, y1 = box
+    x1, y1 = x0 + (x1 - x0) // shrink * shrink, y0 + (y1 - y0) // shrink * shrink
+    crop = _Crop(refiner, np.zeros((480, 640), np.uint8), (x0, y0, x1, y1), shrink)
+    rows, cols = np.mgrid[0 : crop.height, 0 : crop.width]
+    centres = np.stack([cols, rows], axis=2).reshape(-1, 2) * shrink + (x0, y0) + (shrink - 1) / 2.0
+    exact = camera.undistort_to_normalized(centres, 10).reshape(crop.height, crop.width, 2)
+    error_px = np.abs(crop.plane - exact)[2:-2, 2:-2] * (camera.fx, camera.fy)
+    assert error_px.max() < 3e-3
+    assert crop.fine_plane.shape == (crop.height * crop.subpixels, crop.width * crop.subpixels, 2)

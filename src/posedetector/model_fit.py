@@ -18,8 +18,8 @@ C speed. A step moves the pattern under the pixels, so the Jacobian is the predi
 times each pixel's motion; a Gaussian's change with its σ is σ times the Laplacian of the blurred
 image. Markers with cells over 12 px are fitted on the image shrunk by an integer factor (their
 pixels' areas averaged), so the cost stops growing with the marker's size: such markers are
-measured to hundredths of a millimetre either way. It costs 2-3.3x OpenCV's detection per frame of
-three markers, mostly the fixed cost of each step's calls.
+measured to hundredths of a millimetre either way. It costs 1.4-2.7x OpenCV's detection per frame
+of three markers, mostly the fixed cost of each step's calls.
 
 The edge fit starts it and checks it: where the two disagree beyond the edge fit's own
 uncertainty, the image is not what the model describes (a sharpened JPEG, a quiet zone of another
@@ -109,22 +109,29 @@ def _entry_jacobian(uv: np.ndarray, xy: np.ndarray, h: np.ndarray) -> np.ndarray
     return out
 
 
-@functools.lru_cache(maxsize=16)  # up to ~2.7 MB each (48 px per cell): a few markers' sizes and ids
-def _template(cells: bytes, n: int, per_cell: int) -> np.ndarray:
-    """Two channels, ``per_cell`` px per cell, float32, over the marker and two rings of cells round
-    it: the white of the pattern and of a one-cell quiet zone (1 white), and what lies beyond that
-    quiet zone (1 there)."""
-    white = np.pad(np.frombuffer(cells, dtype=np.float32).reshape(n, n), 1, constant_values=1.0)
-    white = np.pad(white, 1, constant_values=0.0)
-    beyond = np.pad(np.zeros((n + 2, n + 2), np.float32), 1, constant_values=1.0)
+@functools.lru_cache(maxsize=32)  # up to ~2.7 MB each (48 px per cell): a few markers' sizes and ids
+def _template(cells: bytes, n: int, per_cell: int, beyond: bool) -> np.ndarray:
+    """``per_cell`` px per cell, float32, over the marker and two rings of cells round it.
+
+    ``beyond``: two channels, the white of the pattern and of a one-cell quiet zone (1 white), and
+    what lies beyond that quiet zone (1 there). Otherwise one: the pattern, white all round it.
+    """
+    grid = np.ones((n + 4, n + 4, 2) if beyond else (n + 4, n + 4), np.float32)
+    pattern = np.frombuffer(cells, dtype=np.float32).reshape(n, n)
+    if beyond:
+        grid[..., 0] = 0.0
+        grid[1:-1, 1:-1] = (1.0, 0.0)
+        grid[2:-2, 2:-2, 0] = pattern
+    else:
+        grid[2:-2, 2:-2] = pattern
     size = (n + 4) * per_cell
-    return cv2.resize(np.dstack([white, beyond]), (size, size), interpolation=cv2.INTER_NEAREST)
+    return cv2.resize(grid, (size, size), interpolation=cv2.INTER_NEAREST)
 
 
-@functools.lru_cache(maxsize=16)  # up to ~1.3 MB each
-def _all_white_beyond(cells: bytes, n: int, per_cell: int) -> np.ndarray:
-    """One channel: the pattern with white everywhere round it (no background in reach)."""
-    return np.ascontiguousarray(_template(cells, n, per_cell).sum(axis=2))
+def template(cells: np.ndarray, per_cell: int, beyond: bool) -> np.ndarray:
+    """The template of a marker whose pattern is ``cells`` ((n, n), 1 white); see ``_template``."""
+    cells = np.ascontiguousarray(cells, np.float32)
+    return _template(cells.tobytes(), cells.shape[0], per_cell, beyond)
 
 
 class _Crop:
@@ -147,13 +154,23 @@ class _Crop:
         # Working pixel (i, j) is the average of the shrink x shrink pixels from (x0, y0) + shrink (i, j).
         self.origin = (x0 + (shrink - 1) / 2.0, y0 + (shrink - 1) / 2.0)
         # Undistorted exactly at nodes, linearly between: cv2.resize's sampling puts node k of n
-        # across a width w at (k + 0.5) w / n - 0.5 in the output's pixel coordinates.
+        # across a width w at (k + 0.5) w / n - 0.5 in the output's pixel coordinates. A crop whose
+        # sides are whole node spacings from the image's origin (the usual case) has its nodes on
+        # the refiner's grid of undistorted nodes, worked out once per camera.
         ws = max(2, math.ceil(self.width * shrink / NODE_PX))
         hs = max(2, math.ceil(self.height * shrink / NODE_PX))
-        xs = (np.arange(ws) + 0.5) * self.width / ws - 0.5
-        ys = (np.arange(hs) + 0.5) * self.height / hs - 0.5
-        nodes = np.stack(np.meshgrid(xs, ys), axis=2).reshape(-1, 2)
-        coarse = refiner.to_plane(self.to_pixels(nodes)).reshape(hs, ws, 2).astype(np.float32)
+        spacing = int(NODE_PX) * shrink
+        aligned = x0 % spacing == 0 and y0 % spacing == 0
+        if aligned and (x1 - x0) == ws * spacing and (y1 - y0) == hs * spacing:
+            grid = refiner.node_grid(shrink, gray.shape)
+            coarse = grid[y0 // spacing : y0 // spacing + hs, x0 // spacing : x0 // spacing + ws]
+        else:
+            xs = (np.arange(ws) + 0.5) * self.width / ws - 0.5
+            ys = (np.arange(hs) + 0.5) * self.height / hs - 0.5
+            nodes = np.empty((hs, ws, 2))
+            nodes[..., 0], nodes[..., 1] = xs, ys[:, None]
+            plane = refiner.to_plane(self.to_pixels(nodes.reshape(-1, 2)))
+            coarse = plane.reshape(hs, ws, 2).astype(np.float32)
         self.plane = cv2.resize(coarse, (self.width, self.height), interpolation=cv2.INTER_LINEAR)
         self.fine_plane = cv2.resize(
             coarse,
@@ -200,6 +217,23 @@ class ModelRefiner:
         self._sigma_px = 0.8
         """Where the next fit's blur starts: the last fit's (a camera's blur changes slowly), so
         fewer steps are spent finding it."""
+        self._grids: dict[tuple[int, tuple[int, ...]], np.ndarray] = {}
+        """Undistorted nodes by shrink and image size (see ``node_grid``)."""
+
+    def node_grid(self, shrink: int, shape: tuple[int, ...]) -> np.ndarray:
+        """Undistorted plane coordinates (rows, cols, 2), float32, of the image's pixels at
+        ``j NODE_PX shrink + (NODE_PX shrink - 1) / 2`` along x and y: the nodes of aligned crops."""
+        key = (shrink, shape[:2])
+        if key not in self._grids:
+            spacing = NODE_PX * shrink
+            height, width = shape[:2]
+            xs = np.arange(math.ceil(width / spacing) + 1) * spacing + (spacing - 1) / 2.0
+            ys = np.arange(math.ceil(height / spacing) + 1) * spacing + (spacing - 1) / 2.0
+            nodes = np.empty((len(ys), len(xs), 2))
+            nodes[..., 0], nodes[..., 1] = xs, ys[:, None]
+            plane = self.to_plane(nodes.reshape(-1, 2)).reshape(nodes.shape)
+            self._grids[key] = plane.astype(np.float32)
+        return self._grids[key]
 
     def to_plane(self, px: np.ndarray) -> np.ndarray:
         return px if self.camera is None else self.camera.undistort_to_normalized(px, 10)
@@ -236,9 +270,9 @@ class ModelRefiner:
 
     def prepare(
         self, gray: np.ndarray, corners_px: np.ndarray, cells: np.ndarray
-    ) -> tuple[_Crop, np.ndarray, int, np.ndarray] | None:
-        """The crop round a marker, its template and template px per cell, and the homography of
-        ``corners_px``; None when the marker is too small or off the image."""
+    ) -> tuple[_Crop, int, np.ndarray] | None:
+        """The crop round a marker, template px per cell, and the homography of ``corners_px``; None
+        when the marker is too small or off the image."""
         n = cells.shape[0]
         start = np.asarray(corners_px, np.float64).reshape(4, 2)
         sides = _sides(start)
@@ -248,20 +282,29 @@ class ModelRefiner:
         h = _homography(self.to_plane(start), n)
         m = MARGIN_CELLS
         ring = self.to_pixels(_apply(h, np.array([[-m, -m], [n + m, -m], [n + m, n + m], [-m, n + m]])))
+        if not np.isfinite(ring).all():
+            return None
         cell_px = float(sides.max()) / n
         shrink = max(1, int(cell_px // (MAX_CELL_PX / 2.0))) if cell_px > MAX_CELL_PX else 1
         height, width = gray.shape
         pad = PAD_PX * shrink
-        x0, y0 = np.maximum(np.floor(ring.min(axis=0)).astype(int) - pad, 0)
-        x1, y1 = np.minimum(np.ceil(ring.max(axis=0)).astype(int) + pad + 1, [width, height])
-        # Whole working pixels only.
-        x1, y1 = x0 + (x1 - x0) // shrink * shrink, y0 + (y1 - y0) // shrink * shrink
+        spacing = int(NODE_PX) * shrink
+        # Sides on the node grid (see _Crop) where the image allows, else whole working pixels.
+        (lo_x, lo_y), (hi_x, hi_y) = ring.min(axis=0), ring.max(axis=0)
+        x0, y0 = (max(0, (math.floor(lo) - pad) // spacing * spacing) for lo in (lo_x, lo_y))
+        x1, y1 = (
+            low + math.ceil((math.ceil(hi) + pad + 1 - low) / spacing) * spacing
+            for low, hi in ((x0, hi_x), (y0, hi_y))
+        )
+        if x1 > width:
+            x1 = x0 + (width - x0) // shrink * shrink
+        if y1 > height:
+            y1 = y0 + (height - y0) // shrink * shrink
         if (x1 - x0) // shrink < 2 * PAD_PX or (y1 - y0) // shrink < 2 * PAD_PX:
             return None
-        crop = _Crop(self, gray, (int(x0), int(y0), int(x1), int(y1)), shrink)
-        per_cell = int(np.clip(round(crop.subpixels * side_px / (n * shrink)), 2, 48))
-        template = _template(np.ascontiguousarray(cells, np.float32).tobytes(), n, per_cell)
-        return crop, template, per_cell, h
+        crop = _Crop(self, gray, (x0, y0, x1, y1), shrink)
+        per_cell = min(max(round(crop.subpixels * side_px / (n * shrink)), 2), 48)
+        return crop, per_cell, h
 
     def _fit(
         self, gray: np.ndarray, corners_px: np.ndarray, cells: np.ndarray
@@ -270,8 +313,7 @@ class ModelRefiner:
         prepared = self.prepare(gray, corners_px, cells)
         if prepared is None:
             return None
-        crop, template, per_cell, h = prepared
-        key = (np.ascontiguousarray(cells, np.float32).tobytes(), n, per_cell)
+        crop, per_cell, h = prepared
         start = np.asarray(corners_px, np.float64).reshape(4, 2)
         # A working px per plane unit (the plane is x/z, y/z), along x and y.
         fx = (self.camera.fx if self.camera is not None else 1.0) / crop.shrink
@@ -286,7 +328,7 @@ class ModelRefiner:
         across_px = _across(start).min() / n / crop.shrink  # narrowest cell, working px
         reach = math.sqrt(sigma**2 / crop.shrink**2 + 1.0 / 12.0)  # blur and pixel area, working px
         beyond = 0.5 * math.erfc(MARGIN_CELLS * across_px / (reach * math.sqrt(2.0))) > BEYOND_SHARE
-        drawn = template if beyond else _all_white_beyond(*key)
+        drawn = template(cells, per_cell, beyond)
         result = None
         sel: np.ndarray | None = None
         for iteration in range(ITERATIONS):
@@ -308,29 +350,29 @@ class ModelRefiner:
                 count = len(sel)
                 if count < 8 * n:
                     return None
-                plane = crop.plane.reshape(-1, 2)[sel].astype(np.float64)
-                px, py = plane[:, 0], plane[:, 1]
+                px, py = crop.plane.reshape(-1, 2)[sel].T.astype(np.float64)
                 obs = crop.image.ravel()[sel].astype(np.float64)
                 span = float(max(crop.width, crop.height))
                 gx = (sel % crop.width - 0.5 * crop.width) / span
                 gy = (sel // crop.width - 0.5 * crop.height) / span
-                basis = np.zeros((count, 6 + channels - 1))
-                basis[:, 0], basis[:, 1], basis[:, 2] = 1.0, gx, gy
+                # Rows, one per parameter (contiguous, for speed): H's 8 entries, σ, then the levels.
+                jac = np.empty((15 + channels - 1, count))
+                basis = jac[9:]
+                basis[0], basis[1], basis[2] = 1.0, gx, gy
                 weight = np.ones(count)
-                jac = np.empty((count, 9 + basis.shape[1]))
-            value = pred.reshape(-1, channels)[sel].astype(np.float64)
+            value = pred.reshape(-1, channels)[sel].T.astype(np.float64)
             # Grey levels: black and white each a plane across the marker, the background one level
             # (linear given the rest).
-            basis[:, 3] = value[:, 0]
-            np.multiply(gx, value[:, 0], out=basis[:, 4])
-            np.multiply(gy, value[:, 0], out=basis[:, 5])
+            basis[3] = value[0]
+            np.multiply(gx, value[0], out=basis[4])
+            np.multiply(gy, value[0], out=basis[5])
             if two:
-                basis[:, 6] = value[:, 1]
-            lw = basis * weight[:, None]
-            levels = np.linalg.solve(lw.T @ basis, lw.T @ obs)
+                basis[6] = value[1]
+            lw = basis * weight
+            levels = np.linalg.solve(lw @ basis.T, lw @ obs)
             if levels[3] <= 0:  # no contrast, or inverted: not this marker
                 return None
-            residual = obs - basis @ levels
+            residual = obs - levels @ basis
             contrast = levels[3] + levels[4] * gx + levels[5] * gy
             other = levels[6] if two else 0.0  # the background's step from black
             # Robust weights: Huber at 2 robust σ; far outliers (an occluder, a reflection) dropped.
@@ -351,29 +393,33 @@ class ModelRefiner:
             if two:
                 slope_x += other * grad_x[sel, 1]
                 slope_y += other * grad_y[sel, 1]
-            along_x = -slope_x * fx / den
-            along_y = -slope_y * fy / den
+            along_x = slope_x * (-fx) / den
+            along_y = slope_y * (-fy) / den
+            np.multiply(along_x, u, out=jac[0])
+            np.multiply(along_x, v, out=jac[1])
+            jac[2] = along_x
+            np.multiply(along_y, u, out=jac[3])
+            np.multiply(along_y, v, out=jac[4])
+            jac[5] = along_y
             back = -(along_x * px + along_y * py)
-            jac[:, 0], jac[:, 1], jac[:, 2] = along_x * u, along_x * v, along_x
-            jac[:, 3], jac[:, 4], jac[:, 5] = along_y * u, along_y * v, along_y
-            jac[:, 6], jac[:, 7] = back * u, back * v
+            np.multiply(back, u, out=jac[6])
+            np.multiply(back, v, out=jac[7])
             lap = cv2.Laplacian(pred, cv2.CV_32F, ksize=1).reshape(-1, channels)[sel]
             curvature = contrast * lap[:, 0] + (other * lap[:, 1] if two else 0.0)
-            jac[:, 8] = curvature * (sigma / crop.shrink**2)  # ∂/∂σ = σ∇² (image px)
-            jac[:, 9:] = basis
-            # H's entries differ by orders of magnitude: solve with unit columns.
-            norm = np.sqrt((jac * jac).sum(axis=0)) + 1e-300
-            scaled = jac / norm
-            weighted = scaled * weight[:, None]
-            normal = weighted.T @ scaled
-            step = np.linalg.solve(normal, weighted.T @ residual) / norm
+            np.multiply(curvature, sigma / crop.shrink**2, out=jac[8])  # ∂/∂σ = σ∇² (image px)
+            weighted = jac * weight
+            normal = weighted @ jac.T
+            # H's entries differ by orders of magnitude: solve with unit diagonal.
+            norm = np.sqrt(np.diag(normal)) + 1e-300
+            step = np.linalg.solve(normal / np.outer(norm, norm), (weighted @ residual) / norm) / norm
             theta = theta + step[:8]
             sigma = float(np.clip(sigma + step[8], 0.3, MAX_SIGMA_PX))
-            result = (normal, norm, noise)
+            result = (normal, noise)
             if two:  # from now on one channel, the background at the level just fitted, in white's units
                 share = np.float32(levels[6] / levels[3])
-                drawn = np.ascontiguousarray(template[..., 0] + share * template[..., 1])
-                basis, jac = np.ascontiguousarray(basis[:, :6]), np.empty((count, 15))
+                drawn = np.ascontiguousarray(drawn[..., 0] + share * drawn[..., 1])
+                jac = np.ascontiguousarray(jac[:15])
+                basis = jac[9:]
             # Converged: no corner moves 3 thousandths of a pixel, the blur a hundredth.
             before, plane_corners = plane_corners, _apply(np.append(theta, 1.0).reshape(3, 3), square)
             moved = np.abs(plane_corners - before)
@@ -387,9 +433,10 @@ class ModelRefiner:
         move = float(np.abs(corners - start).max())
         if not np.isfinite(corners).all() or move > max(1.0, MAX_MOVE_CELLS * side_px / n):
             return None
-        normal, norm, noise = result
+        normal, noise = result
         self._sigma_px = sigma
-        cov_entries = (np.linalg.inv(normal) / norm[:, None] / norm[None, :])[:8, :8] * noise**2
+        norm = np.sqrt(np.diag(normal)) + 1e-300
+        cov_entries = (np.linalg.inv(normal / np.outer(norm, norm)) / np.outer(norm, norm))[:8, :8] * noise**2
         jc = _entry_jacobian(square, plane_corners, h).reshape(8, 8)  # ∂corners/∂entries
         to_px = np.tile([fx, fy], 4) * crop.shrink
         return corners, (jc @ cov_entries @ jc.T) * to_px[:, None] * to_px[None, :]
