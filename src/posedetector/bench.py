@@ -6,6 +6,8 @@ quotes medians and ratios.
 
 from __future__ import annotations
 
+import atexit
+import os
 import statistics
 import time
 from collections.abc import Callable
@@ -56,10 +58,9 @@ class SpeedRow:
     refine: str
     plain_ms: float
     ours_ms: float
-
-    @property
-    def ratio(self) -> float:
-        return self.ours_ms / self.plain_ms
+    ratio: float
+    """Median over frames of each frame's ours / plain (both its medians): robust to a machine whose
+    speed drifts during the run, since both are timed on the same frame moments apart."""
 
 
 def _median_ms(fn: Callable[[np.ndarray], object], images: list[np.ndarray], repeat: int) -> list[float]:
@@ -70,6 +71,42 @@ def _median_ms(fn: Callable[[np.ndarray], object], images: list[np.ndarray], rep
             fn(img)
             times.append((time.perf_counter() - t0) * 1000.0)
     return times
+
+
+def paired_ms(
+    first: Callable[[np.ndarray], object],
+    second: Callable[[np.ndarray], object],
+    images: list[np.ndarray],
+    repeat: int,
+    rounds: int = 3,
+) -> tuple[list[list[float]], list[list[float]]]:
+    """Times (ms) of ``first`` and ``second`` on each image: per image, the two run back to back,
+    in alternating order, ``repeat`` times per round."""
+    times: tuple[list[list[float]], list[list[float]]] = ([[] for _ in images], [[] for _ in images])
+    for r in range(rounds):
+        for k, img in enumerate(images):
+            for j in range(repeat):
+                order = (0, 1) if (r + j) % 2 == 0 else (1, 0)
+                for which in order:
+                    fn = first if which == 0 else second
+                    t0 = time.perf_counter()
+                    fn(img)
+                    times[which][k].append((time.perf_counter() - t0) * 1000.0)
+    return times
+
+
+def cores_in_use() -> str:
+    """The CPU cores this process may run on and OpenCV's threads, in words."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return f"{cores} core{'s' if cores != 1 else ''}, OpenCV with {cv2.getNumThreads()} thread(s)"
+
+
+def use_one_core() -> str:
+    """Pins this process to one CPU core (where the system allows) and OpenCV to one thread."""
+    cv2.setNumThreads(1)
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    return cores_in_use()
 
 
 def speed(
@@ -94,17 +131,23 @@ def speed(
                 PosePipeline(cam, TagSettings(frames[0].dictionary, frames[0].side_mm), refine)
             )
             plain(images[0]), ours(images[0])  # warm-up
-            t_plain: list[float] = []
-            t_ours: list[float] = []
-            for _ in range(3):  # interleave so a noisy neighbour hits both
-                t_plain += _median_ms(plain, images, repeat)
-                t_ours += _median_ms(ours, images, repeat)
+            t_plain, t_ours = paired_ms(plain, ours, images, repeat)
+            ratio = statistics.median(
+                statistics.median(o) / statistics.median(p) for p, o in zip(t_plain, t_ours, strict=True)
+            )
             rows.append(
                 SpeedRow(
-                    res, f"{plain_refine} / {refine}", statistics.median(t_plain), statistics.median(t_ours)
+                    res,
+                    f"{plain_refine} / {refine}",
+                    statistics.median(t for times in t_plain for t in times),
+                    statistics.median(t for times in t_ours for t in times),
+                    ratio,
                 )
             )
-            progress(f"{res} {refine}: plain {rows[-1].plain_ms:.2f} ms, ours {rows[-1].ours_ms:.2f} ms")
+            progress(
+                f"{res} {refine}: plain {rows[-1].plain_ms:.2f} ms, ours {rows[-1].ours_ms:.2f} ms, "
+                f"ratio {ratio:.2f}"
+            )
     return rows
 
 
@@ -141,10 +184,13 @@ def pupil_apriltags_method(camera: CameraModel, side_mm: float) -> Method | None
         from pupil_apriltags import Detector
     except ImportError:
         return None
-    # One detector for the whole process: destroying pupil-apriltags detectors has crashed here.
+    # One detector for the whole process, never destroyed: pupil-apriltags 1.0.4 frees the tag
+    # family before the detector, which corrupts the heap (pupil-labs/apriltags#39, #65); here it
+    # aborted the process at exit after a full run. The process's end frees its memory anyway.
     det = _PUPIL.get("det")
     if det is None:
         det = _PUPIL["det"] = Detector(families="tag36h11", quad_decimate=2.0)
+        atexit.register(setattr, det, "tag_detector_ptr", None)  # its __del__ then does nothing
 
     def method(image: np.ndarray) -> list[tuple[int, np.ndarray, np.ndarray]]:
         gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
@@ -226,7 +272,8 @@ def accuracy(
 
 def format_speed(rows: list[SpeedRow]) -> str:
     lines = [
-        "| resolution | refinement (plain / ours) | plain OpenCV ms/frame | posedetector ms/frame | ratio |",
+        "| resolution | refinement (plain / ours) | plain OpenCV ms/frame | posedetector ms/frame "
+        "| ratio (median per frame) |",
         "|---|---|---|---|---|",
     ]
     lines += [

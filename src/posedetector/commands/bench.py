@@ -27,6 +27,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "Cramér-Rao bound (the least any method can scatter)",
     )
     p.add_argument(
+        "--one-core",
+        action="store_true",
+        help="run on one CPU core (OpenCV one thread, the process pinned to a core), as the goal's "
+        "figures were taken; by default OpenCV uses every core for detection",
+    )
+    p.add_argument(
         "--draws", type=int, default=40, help="noisy frames per view for --efficiency (default 40)"
     )
     p.set_defaults(func=run)
@@ -46,6 +52,9 @@ def run(args: argparse.Namespace) -> int:
 
     def progress(msg: str) -> None:
         print(f"  {msg}", file=sys.stderr, flush=True)
+
+    cores = bench.use_one_core() if args.one_core else bench.cores_in_use()
+    progress(f"running on {cores}")
 
     if args.efficiency:
         eff = bench.efficiency(args.draws, progress)
@@ -68,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
             resolutions, args.frames, args.repeat, ["none", "subpix", "edges", "model"], progress
         )
         print(
-            "\nSpeed: median time per frame, detect + pose of every marker (3 markers per frame), one process"
+            "\nSpeed: median time per frame, detect + pose of every marker (3 markers per frame), one "
+            f"process on {cores}"
         )
         print(bench.format_speed(rows))
     if "720p" in resolutions and not args.accuracy:
