@@ -154,16 +154,16 @@ class _Crop:
         # Working pixel (i, j) is the average of the shrink x shrink pixels from (x0, y0) + shrink (i, j).
         self.origin = (x0 + (shrink - 1) / 2.0, y0 + (shrink - 1) / 2.0)
         # Undistorted exactly at nodes, linearly between: cv2.resize's sampling puts node k of n
-        # across a width w at (k + 0.5) w / n - 0.5 in the output's pixel coordinates. A crop whose
-        # sides are whole node spacings from the image's origin (the usual case) has its nodes on
-        # the refiner's grid of undistorted nodes, worked out once per camera.
+        # across a width w at (k + 0.5) w / n - 0.5 in the output's pixel coordinates, so nodes
+        # NODE_PX image px apart sit at k NODE_PX + (NODE_PX - 1) / 2 image px from the crop's
+        # side, whatever the shrink. A crop whose sides are whole spacings from the image's origin
+        # (the usual case) has its nodes on the refiner's grid, worked out once per camera.
         ws = max(2, math.ceil(self.width * shrink / NODE_PX))
         hs = max(2, math.ceil(self.height * shrink / NODE_PX))
-        spacing = int(NODE_PX) * shrink
-        aligned = x0 % spacing == 0 and y0 % spacing == 0
-        if aligned and (x1 - x0) == ws * spacing and (y1 - y0) == hs * spacing:
-            grid = refiner.node_grid(shrink, gray.shape)
-            coarse = grid[y0 // spacing : y0 // spacing + hs, x0 // spacing : x0 // spacing + ws]
+        node = int(NODE_PX)
+        if x0 % node == 0 and y0 % node == 0 and (x1 - x0, y1 - y0) == (ws * node, hs * node):
+            grid = refiner.node_grid(gray.shape)
+            coarse = grid[y0 // node : y0 // node + hs, x0 // node : x0 // node + ws]
         else:
             xs = (np.arange(ws) + 0.5) * self.width / ws - 0.5
             ys = (np.arange(hs) + 0.5) * self.height / hs - 0.5
@@ -217,23 +217,21 @@ class ModelRefiner:
         self._sigma_px = 0.8
         """Where the next fit's blur starts: the last fit's (a camera's blur changes slowly), so
         fewer steps are spent finding it."""
-        self._grids: dict[tuple[int, tuple[int, ...]], np.ndarray] = {}
-        """Undistorted nodes by shrink and image size (see ``node_grid``)."""
+        self._grids: dict[tuple[int, ...], np.ndarray] = {}
+        """Undistorted nodes by image size (see ``node_grid``)."""
 
-    def node_grid(self, shrink: int, shape: tuple[int, ...]) -> np.ndarray:
-        """Undistorted plane coordinates (rows, cols, 2), float32, of the image's pixels at
-        ``j NODE_PX shrink + (NODE_PX shrink - 1) / 2`` along x and y: the nodes of aligned crops."""
-        key = (shrink, shape[:2])
-        if key not in self._grids:
-            spacing = NODE_PX * shrink
+    def node_grid(self, shape: tuple[int, ...]) -> np.ndarray:
+        """Undistorted plane coordinates (rows, cols, 2), float32, of the image's points
+        ``j NODE_PX + (NODE_PX - 1) / 2`` px along x and y: the nodes of aligned crops (see _Crop)."""
+        if shape[:2] not in self._grids:
             height, width = shape[:2]
-            xs = np.arange(math.ceil(width / spacing) + 1) * spacing + (spacing - 1) / 2.0
-            ys = np.arange(math.ceil(height / spacing) + 1) * spacing + (spacing - 1) / 2.0
+            xs = np.arange(math.ceil(width / NODE_PX) + 1) * NODE_PX + (NODE_PX - 1.0) / 2.0
+            ys = np.arange(math.ceil(height / NODE_PX) + 1) * NODE_PX + (NODE_PX - 1.0) / 2.0
             nodes = np.empty((len(ys), len(xs), 2))
             nodes[..., 0], nodes[..., 1] = xs, ys[:, None]
             plane = self.to_plane(nodes.reshape(-1, 2)).reshape(nodes.shape)
-            self._grids[key] = plane.astype(np.float32)
-        return self._grids[key]
+            self._grids[shape[:2]] = plane.astype(np.float32)
+        return self._grids[shape[:2]]
 
     def to_plane(self, px: np.ndarray) -> np.ndarray:
         return px if self.camera is None else self.camera.undistort_to_normalized(px, 10)
@@ -288,12 +286,13 @@ class ModelRefiner:
         shrink = max(1, int(cell_px // (MAX_CELL_PX / 2.0))) if cell_px > MAX_CELL_PX else 1
         height, width = gray.shape
         pad = PAD_PX * shrink
-        spacing = int(NODE_PX) * shrink
         # Sides on the node grid (see _Crop) where the image allows, else whole working pixels.
+        node = int(NODE_PX)
+        whole = node * shrink // math.gcd(node, shrink)  # a width of whole nodes and working pixels
         (lo_x, lo_y), (hi_x, hi_y) = ring.min(axis=0), ring.max(axis=0)
-        x0, y0 = (max(0, (math.floor(lo) - pad) // spacing * spacing) for lo in (lo_x, lo_y))
+        x0, y0 = (max(0, (math.floor(lo) - pad) // node * node) for lo in (lo_x, lo_y))
         x1, y1 = (
-            low + math.ceil((math.ceil(hi) + pad + 1 - low) / spacing) * spacing
+            low + math.ceil((math.ceil(hi) + pad + 1 - low) / whole) * whole
             for low, hi in ((x0, hi_x), (y0, hi_y))
         )
         if x1 > width:
