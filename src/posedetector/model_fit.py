@@ -56,7 +56,7 @@ MAX_SUBPIXELS = 4
 MAX_SIGMA_PX = 2.5
 PAD_PX = 8
 """Crop beyond the fitted pixels: the reach of the largest blur (3 σ) and the derivative filters."""
-NODE_PX = 4.0
+NODE_PX = 4
 """Spacing of the points undistorted exactly; between them, linear (under 2e-3 px for webcam lenses)."""
 MAX_CELL_PX = 12.0
 """Cells wider than this (in px) are fitted on the image shrunk to cells of 6-12 px."""
@@ -160,10 +160,9 @@ class _Crop:
         # (the usual case) has its nodes on the refiner's grid, worked out once per camera.
         ws = max(2, math.ceil(self.width * shrink / NODE_PX))
         hs = max(2, math.ceil(self.height * shrink / NODE_PX))
-        node = int(NODE_PX)
-        if x0 % node == 0 and y0 % node == 0 and (x1 - x0, y1 - y0) == (ws * node, hs * node):
+        if x0 % NODE_PX == 0 and y0 % NODE_PX == 0 and (x1 - x0, y1 - y0) == (ws * NODE_PX, hs * NODE_PX):
             grid = refiner.node_grid(gray.shape)
-            coarse = grid[y0 // node : y0 // node + hs, x0 // node : x0 // node + ws]
+            coarse = grid[y0 // NODE_PX : y0 // NODE_PX + hs, x0 // NODE_PX : x0 // NODE_PX + ws]
         else:
             xs = (np.arange(ws) + 0.5) * self.width / ws - 0.5
             ys = (np.arange(hs) + 0.5) * self.height / hs - 0.5
@@ -287,10 +286,9 @@ class ModelRefiner:
         height, width = gray.shape
         pad = PAD_PX * shrink
         # Sides on the node grid (see _Crop) where the image allows, else whole working pixels.
-        node = int(NODE_PX)
-        whole = node * shrink // math.gcd(node, shrink)  # a width of whole nodes and working pixels
+        whole = math.lcm(NODE_PX, shrink)  # a width of whole nodes and whole working pixels
         (lo_x, lo_y), (hi_x, hi_y) = ring.min(axis=0), ring.max(axis=0)
-        x0, y0 = (max(0, (math.floor(lo) - pad) // node * node) for lo in (lo_x, lo_y))
+        x0, y0 = (max(0, (math.floor(lo) - pad) // NODE_PX * NODE_PX) for lo in (lo_x, lo_y))
         x1, y1 = (
             low + math.ceil((math.ceil(hi) + pad + 1 - low) / whole) * whole
             for low, hi in ((x0, hi_x), (y0, hi_y))
