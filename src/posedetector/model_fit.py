@@ -408,10 +408,12 @@ class ModelRefiner:
             normal = weighted @ jac.T
             # H's entries differ by orders of magnitude: solve with unit diagonal.
             norm = np.sqrt(np.diag(normal)) + 1e-300
-            step = np.linalg.solve(normal / np.outer(norm, norm), (weighted @ residual) / norm) / norm
+            outer = np.outer(norm, norm)
+            scaled = normal / outer
+            step = np.linalg.solve(scaled, (weighted @ residual) / norm) / norm
             theta = theta + step[:8]
             sigma = float(np.clip(sigma + step[8], 0.3, MAX_SIGMA_PX))
-            result = (normal, noise)
+            result = (scaled, outer, noise)
             if two:  # from now on one channel, the background at the level just fitted, in white's units
                 share = np.float32(levels[6] / levels[3])
                 drawn = np.ascontiguousarray(drawn[..., 0] + share * drawn[..., 1])
@@ -430,10 +432,9 @@ class ModelRefiner:
         move = float(np.abs(corners - start).max())
         if not np.isfinite(corners).all() or move > max(1.0, MAX_MOVE_CELLS * side_px / n):
             return None
-        normal, noise = result
+        scaled, outer, noise = result
         self._sigma_px = sigma
-        norm = np.sqrt(np.diag(normal)) + 1e-300
-        cov_entries = (np.linalg.inv(normal / np.outer(norm, norm)) / np.outer(norm, norm))[:8, :8] * noise**2
+        cov_entries = (np.linalg.inv(scaled) / outer)[:8, :8] * noise**2
         jc = _entry_jacobian(square, plane_corners, h).reshape(8, 8)  # ∂corners/∂entries
         to_px = np.tile([fx, fy], 4) * crop.shrink
         return corners, (jc @ cov_entries @ jc.T) * to_px[:, None] * to_px[None, :]
