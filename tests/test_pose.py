@@ -95,15 +95,16 @@ def test_per_id_sizes_scale_the_distance() -> None:
 
 
 def test_stream_keeps_the_consistent_solution_when_ippe_is_ambiguous() -> None:
-    # A small, nearly fronto-parallel marker: single frames sometimes pick the mirrored IPPE pose.
+    # A small, nearly fronto-parallel marker: single frames sometimes pick the mirrored IPPE pose,
+    # some of them by an error ratio under AMBIGUOUS (then only the corners' noise tells).
     cam = default_camera(640, 480)
     renderer = Renderer(cam, 3)
     target = MarkerTarget("DICT_6X6_250", 3, 50.0)
-    effects = Effects(0.9, 0.02, 0.01, 0.0, False)
+    effects = Effects(0.9, 0.025, 0.01, 0.0, False)
     stream = PosePipeline(cam, TagSettings("DICT_6X6_250", 50.0))
     single_flips = stream_flips = 0
     ambiguities = []
-    for k in range(40):
+    for k in range(80):
         r = rot_x(6) @ rot_y(2 * np.sin(k / 10)) @ FACING_CAMERA
         t = np.array([20 + k * 0.5, -10, 900.0])
         radiance = renderer.render([Placement(target, matrix_to_rvec(r), t)], 0.6)
@@ -113,6 +114,6 @@ def test_stream_keeps_the_consistent_solution_when_ippe_is_ambiguous() -> None:
         ambiguities.append(single.ambiguity)
         single_flips += rotation_angle_deg(rvec_to_matrix(single.rvec), r) > 10
         stream_flips += rotation_angle_deg(rvec_to_matrix(streamed.rvec), r) > 10
-    assert single_flips >= 1  # the sequence really is ambiguous for one-frame IPPE
+    assert single_flips >= 2  # the sequence really is ambiguous for one-frame IPPE
     assert max(ambiguities) > PosePipeline.AMBIGUOUS
     assert stream_flips == 0

@@ -45,6 +45,9 @@ class PosePipeline:
 
     AMBIGUOUS = 0.6
     """Above this error ratio the two IPPE poses are too close to call from one frame."""
+    SEPARATED = 16.0
+    """Nor can they be called unless the second explains the corners worse by this χ² (4 σ) for
+    the corners' measured noise: on a small marker at 900 mm a wrong pose won by a ratio of 0.51."""
     REFERENCE_S = 1.0
     """How long an unambiguous pose stays the reference for a marker's ambiguous views, s."""
 
@@ -98,9 +101,13 @@ class PosePipeline:
             confident = self._confident.get(det.marker_id)
             if confident is not None and 0 <= frame.timestamp_s - confident[0] <= self.REFERENCE_S:
                 prev = confident[1]
-            if cands.ambiguity <= self.AMBIGUOUS:
+            sigma_px = det.corner_sigma_px
+            ambiguous = cands.ambiguity > self.AMBIGUOUS or (
+                sigma_px is not None and cands.separation(sigma_px) < self.SEPARATED
+            )
+            if not ambiguous:
                 self._confident[det.marker_id] = (frame.timestamp_s, cands.solutions[0][0])
-            if prev is not None and cands.ambiguity > self.AMBIGUOUS:
+            if prev is not None and ambiguous:
                 rvec, tvec, err = cands.closest_to(prev)
             else:
                 rvec, tvec, err = cands.solutions[0]

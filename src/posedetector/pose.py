@@ -9,6 +9,7 @@ as x, y, z. Roll, pitch and yaw are of the camera-in-marker rotation ``Rᵀ`` wi
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -90,6 +91,19 @@ class PoseCandidates:
             return 0.0
         e0, e1 = self.solutions[0][2], self.solutions[1][2]
         return float(e0 / e1) if e1 > 0 else 1.0
+
+    def separation(self, corner_sigma_px: float) -> float:
+        """How much worse the second pose explains the corners than the best, as a χ² difference
+        for corners whose coordinates each err by ``corner_sigma_px`` (inf with one solution).
+
+        The error ratio alone cannot tell a clear winner from noise: for a small marker both
+        errors are of the order of the corners' noise, and a wrong pose can win by a ratio of 0.5.
+        """
+        if len(self.solutions) < 2:
+            return math.inf
+        e0, e1 = self.solutions[0][2], self.solutions[1][2]
+        # Errors are RMS per corner: 4 e² is the sum of squares over the 8 coordinates.
+        return 4.0 * (e1**2 - e0**2) / max(corner_sigma_px, 1e-9) ** 2
 
     def closest_to(self, rvec: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         """The solution whose rotation is nearest ``rvec`` (ArUco 3's tracker rule for ambiguous views)."""
