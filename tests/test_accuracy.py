@@ -88,6 +88,30 @@ def test_no_inward_bias_on_small_cells(background: float) -> None:
     assert np.max(np.abs(inward)) < 0.05
 
 
+def test_edges_follow_light_that_changes_across_the_marker() -> None:
+    # A quarter darker from one side of the marker to the other (a shadow, a lamp to one side). One
+    # level per edge cannot follow light that changes along the edge: it moved corners 0.16-0.22 px.
+    cam = default_camera(1280, 720)
+    renderer = Renderer(cam, 3)
+    pipe = PosePipeline(cam, TagSettings("DICT_6X6_250", 50.0))
+    errors = []
+    for k in range(6):
+        rvec = matrix_to_rvec(rot_x(15 * (k % 3)) @ rot_y(10 * (k % 2)) @ FACING_CAMERA)
+        t = np.array([-40.0 + 15 * k, 20.0 - 8 * k, 350.0])
+        true_px = cam.project(marker_object_points(50.0), rvec, t)
+        radiance = renderer.render([Placement(MarkerTarget("DICT_6X6_250", 3 + k, 50.0), rvec, t)], 0.5)
+        yy, xx = np.mgrid[0 : cam.height, 0 : cam.width].astype(np.float32)
+        centre, width = true_px.mean(axis=0), np.ptp(true_px[:, 0])
+        along = (np.cos(0.7 * k) * (xx - centre[0]) + np.sin(0.7 * k) * (yy - centre[1])) / width
+        gain = np.clip(1.0 - 0.25 * (along + 0.5), 0.5, 1.0).astype(np.float32)
+        effects = Effects(0.9, 0.0, 0.0, 0.0, False)
+        img = to_uint8(apply_camera(radiance, effects, np.random.default_rng(k), gain))
+        (found,) = pipe.process(Frame(img, k, 0.0)).markers
+        errors.append(np.abs(found.corners_px - true_px).max())
+    assert np.mean(errors) < 0.05  # px
+    assert np.max(errors) < 0.1
+
+
 def test_1080p() -> None:
     frames = accuracy_frames(12, 1920, 1080, seed=5)
     s = evaluate(ours(frames), frames)

@@ -14,7 +14,10 @@ Small markers need one more step. With cells of 2-4 px, blur mixes a little of t
 (a code bit inside, the background outside) into the levels of the border and the quiet zone,
 which moves the half-way level, and so the edge, by up to a tenth of a pixel: several mm at 1 m.
 So each level is read in the middle of its cell, the next cells' levels too, and the mixing,
-whose amount follows from the blur measured on the edge itself, is undone.
+whose amount follows from the blur measured on the edge itself, is undone. The border's and the
+quiet zone's levels are then each a plane across the marker, from every profile of its four
+edges: one edge's own profiles gave it a noisy level (the largest error at 480p), and one level
+per edge cannot follow light that changes along it.
 
 Only pixels on short profiles across the edges are read, and all markers of a frame are
 processed together in one pass, so the per-call cost of numpy is paid once per frame.
@@ -93,6 +96,53 @@ def _median_rows(x: np.ndarray) -> np.ndarray:
     """Median along the last axis (of odd length): one partition, cheaper than ``np.median``."""
     k = x.shape[-1] // 2
     return np.partition(x, k, axis=-1)[..., k]
+
+
+def _level_planes(
+    levels: np.ndarray, used: np.ndarray, where: np.ndarray, edge_mid: np.ndarray, independent: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Grey levels ``levels`` (C, E, n), read on the profiles of each marker's four edges (where
+    ``used`` (E, n)), as one plane per marker and level: the plane at each profile (C, E, n), and
+    the variance (C, E) of each edge's mean level. ``where`` (E, n, 2) is each profile's offset
+    from its marker's centre in the image, and ``edge_mid`` (E, 2) each edge's middle's, in any
+    unit of length (the marker's half-size keeps the plane's terms near 1).
+
+    An edge's own profiles give it a noisy level, and a level's error moves the whole edge: at
+    480p that was the largest error in the rotation. A plane takes every profile of the marker,
+    yet follows light that changes across it. Its level at the marker's centre is the mean of
+    the four edges' medians (robust to clutter and occluders, and unbiased where noise is clipped
+    at black, which a mean of the levels is not); its slopes are least squares, from levels within
+    3 robust standard deviations of that. ``independent`` (E,) counts each edge's profiles with
+    independent noise: nearer ones share pixels.
+    """
+    c, e, n = levels.shape
+    markers = e // 4
+    h = levels.reshape(c, markers, 4 * n)
+    d = where.reshape(markers, 4 * n, 2)
+    centre = _median_rows(levels).reshape(c, markers, 4).mean(axis=2)[..., None]  # (C, markers, 1)
+    dev = np.where(used.reshape(markers, 4 * n), np.abs(h - centre), np.inf)
+    inlier = (dev <= 3.0 * 1.4826 * _median_rows(dev)[..., None]).astype(np.float64)  # unused: inf
+    # Least squares slopes; the 2x2 normal equations in closed form (numpy's batched solvers cost
+    # more than the whole fit).
+    weighted = inlier[..., None] * d  # (C, markers, 4n, 2)
+    normal = weighted.transpose(0, 1, 3, 2) @ d  # (C, markers, 2, 2)
+    rhs = (((h - centre) * inlier)[..., None, :] @ d)[..., 0, :]  # (C, markers, 2)
+    sxx, sxy, syy = normal[..., 0, 0], normal[..., 0, 1], normal[..., 1, 1]
+    det = np.maximum(sxx * syy - sxy * sxy, 1e-12)
+    slope = np.empty_like(rhs)
+    slope[..., 0] = (syy * rhs[..., 0] - sxy * rhs[..., 1]) / det
+    slope[..., 1] = (sxx * rhs[..., 1] - sxy * rhs[..., 0]) / det
+    plane = centre + (d @ slope[..., None])[..., 0]  # (C, markers, 4n)
+    count = np.maximum(inlier.sum(axis=2), 1.0)
+    var_res = (((h - plane) * inlier) ** 2).sum(axis=2) / np.maximum(count - 3.0, 1.0)
+    # An edge's mean level: the centre's error (a median's, π/2 times a mean's variance, over
+    # every profile), plus the slopes' at the edge's middle; nearby profiles' shared noise makes it
+    # n / independent times larger.
+    mx, my = edge_mid.reshape(1, markers, 4, 2).transpose(3, 0, 1, 2)
+    at_mid = (syy[..., None] * mx**2 - 2 * sxy[..., None] * mx * my + sxx[..., None] * my**2) / det[..., None]
+    spread = (math.pi / 2.0) / count[..., None] + at_mid  # (C, markers, 4)
+    var = var_res[..., None] * spread * (n / independent).reshape(1, markers, 4)
+    return plane.reshape(c, e, n), var.reshape(c, e)
 
 
 def _cubic(pm: np.ndarray, p0: np.ndarray, p1: np.ndarray, p2: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -342,7 +392,14 @@ class EdgeRefiner:
         # At most one profile per NOISE_CORRELATION_PX of edge is independent.
         length_px = (_SPAN * np.sqrt(((corners[:, _NEXT] - corners) ** 2).sum(axis=2))).reshape(e)
         independent = np.maximum(np.minimum(n, length_px / NOISE_CORRELATION_PX), 2.0)
-        offset, found, shift_var_px = self._edge_offsets(prof, s.reshape(e, m), cell.reshape(e), independent)
+        # Where each profile, and each edge's middle, is from its marker's centre (for the levels).
+        half_size = 0.5 * longest_px
+        centre = corners.mean(axis=1)[:, None, :]
+        where = ((on_edge - centre[:, :, None, :]) / half_size).reshape(e, n, 2)
+        edge_mid = ((mids - centre) / half_size).reshape(e, 2)
+        offset, found, shift_var_px = self._edge_offsets(
+            prof, s.reshape(e, m), cell.reshape(e), independent, where, edge_mid
+        )
         enough = (found.sum(axis=1) >= 4).reshape(k_markers, 4).all(axis=1)
         found[~np.repeat(enough, 4)] = True  # keep the algebra finite; the marker is dropped anyway
         edge_pts = edge_und[:, :, 1:] + (offset.reshape(k_markers, 4, n) / px_per_und)[..., None] * normal_und
@@ -370,16 +427,23 @@ class EdgeRefiner:
         return new_und, ok, cov
 
     def _edge_offsets(
-        self, prof: np.ndarray, s: np.ndarray, cell: np.ndarray, independent: np.ndarray
+        self,
+        prof: np.ndarray,
+        s: np.ndarray,
+        cell: np.ndarray,
+        independent: np.ndarray,
+        where: np.ndarray,
+        edge_mid: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position (px along the normal) of the dark-to-light step in each profile, a mask, and the
         variance (E,) px² of a shift common to an edge's positions (from the error of its level).
 
         ``prof`` is (E edges, n profiles, m samples) at positions ``s`` (E, m) px; ``cell`` (E,) is
         the width of a cell across each edge in px; ``independent`` (E,) how many of its profiles
-        have independent noise. The step is where the profile crosses half-way between the black
-        border's level and the quiet zone's, one pair of levels per edge (medians over its
-        profiles), freed of what blur mixes in from the neighbouring cells.
+        have independent noise; ``where`` (E, n, 2) and ``edge_mid`` (E, 2) where the profiles and
+        the edges' middles are in the image. The step is where the profile crosses half-way
+        between the black border's level and the quiet zone's, freed of what blur mixes in from the
+        neighbouring cells; each level is a plane across the marker (``_level_planes``).
         """
         e, n, m = prof.shape
         rows = np.arange(e * n)
@@ -430,15 +494,10 @@ class EdgeRefiner:
             blur = np.maximum(contrast / (np.maximum(steepest, 1e-6) * _SQRT_2PI), 0.1)
             z = cell / (2.0 * math.sqrt(2.0) * np.sqrt(blur**2 + _BILINEAR_VARIANCE))
             share = np.minimum([0.5 * math.erfc(v) for v in z.tolist()], MAX_SHARE)
-        clean = _unmix(read, share)[:, 1:3].transpose(1, 0, 2)  # (2, E, n): border, quiet zone
-        b, w = _median_rows(clean)
-        level = np.repeat((b + w) / 2.0, n)
-        # The half-way level's own error, common to the whole edge (a median's: 1.25 σ / √n).
-        used = np.maximum(f.sum(axis=1), 1)
-        mean = (clean * f).sum(axis=2, keepdims=True) / used[:, None]
-        spread = (((clean - mean) ** 2) * f).sum(axis=2) / used  # (2, E): over the profiles that crossed
-        level_var = (1.25**2 / 4.0) * spread.sum(axis=0) / independent
-        shift_var_px = level_var / np.maximum(steepest, 1e-6) ** 2  # (E,)
+        clean = _unmix(read, share)[:, 1:3]  # (E, 2, n): border, quiet zone
+        black_white, var = _level_planes(clean.transpose(1, 0, 2), f, where, edge_mid, independent)
+        level = black_white.sum(axis=0).reshape(e * n) / 2.0
+        shift_var_px = (var.sum(axis=0) / 4.0) / np.maximum(steepest, 1e-6) ** 2  # (E,)
         seg, ok, u = crossing(level, seg.astype(np.float64))
         found &= ok
         # On the cubic through the four samples round the crossing: a straight line between two
