@@ -15,7 +15,7 @@ from posedetector.bench import pipeline_method
 from posedetector.evaluation import AccuracyStats, accuracy_frames, clutter_frames, evaluate, plain_opencv
 from posedetector.pipeline import PosePipeline
 from posedetector.pose import marker_object_points
-from posedetector.refine import EdgeRefiner
+from posedetector.refine import EdgeRefiner, _level_planes
 from posedetector.settings import TagSettings
 from posedetector.sim.effects import Effects, apply_camera, to_uint8
 from posedetector.sim.renderer import Placement, Renderer
@@ -110,6 +110,40 @@ def test_edges_follow_light_that_changes_across_the_marker() -> None:
         errors.append(np.abs(found.corners_px - true_px).max())
     assert np.mean(errors) < 0.05  # px
     assert np.max(errors) < 0.1
+
+
+def test_levels_are_a_plane_unless_an_edge_disagrees() -> None:
+    # Two markers' border and quiet-zone levels read on 4 x 25 profiles, with noise (grey levels).
+    rng = np.random.default_rng(3)
+    n = 25
+    along = np.linspace(-0.8, 0.8, n)
+    where = np.zeros((8, n, 2))
+    for marker in range(2):  # the edges of a square: top, right, bottom, left
+        where[4 * marker + 0] = np.stack([along, -np.ones(n)], axis=1)
+        where[4 * marker + 1] = np.stack([np.ones(n), along], axis=1)
+        where[4 * marker + 2] = np.stack([-along, np.ones(n)], axis=1)
+        where[4 * marker + 3] = np.stack([-np.ones(n), -along], axis=1)
+    mid = where.mean(axis=1)
+    light = 1.0 + 0.15 * where[..., 0] - 0.1 * where[..., 1]  # brighter to the right and top
+    truth = np.stack([20.0 * light, 200.0 * light])  # (2, 8, n)
+    used = np.ones((8, n), bool)
+    plane_err, own_err, followed = [], [], 0
+    for _ in range(40):
+        levels = truth + rng.normal(0.0, 4.0, truth.shape)
+        levels[:, 4] += 40.0  # the second marker's top edge reads far off the plane
+        plane, var = _level_planes(levels, used, where, mid, np.full(8, float(n)))
+        assert (var > 0).all()
+        # The first marker: the plane follows the light along and across the edges (now and then
+        # noise alone puts an edge 3 σ off, and the marker keeps its edges' own levels).
+        followed += np.abs(plane[:, :4] - truth[:, :4]).max() < 3.0
+        plane_err.append(plane[:, :4].mean(axis=2) - truth[:, :4].mean(axis=2))
+        own_err.append(np.median(levels[:, :4], axis=2) - truth[:, :4].mean(axis=2))
+        # The second: each edge keeps its own level, the disagreeing one included.
+        assert np.allclose(plane[:, 4:], np.median(levels[:, 4:], axis=2, keepdims=True), atol=1e-9)
+    assert followed >= 34
+    # Each edge's level from all four edges: less error than its own median (ideally half, 1/√4;
+    # the slopes' error and the draws that kept their own levels take some of that back).
+    assert np.sqrt(np.mean(np.square(plane_err))) < 0.85 * np.sqrt(np.mean(np.square(own_err)))
 
 
 def test_1080p() -> None:

@@ -54,6 +54,11 @@ NOISE_CORRELATION_PX = 1.0
 """Profiles closer than this along an edge share pixels (bilinear interpolation): their noise is
 not independent, so an edge counts at most one independent profile per this many px."""
 
+SAME_LEVEL_SIGMAS = 3.0
+SAME_LEVEL_SHARE = 0.02
+"""An edge whose own level is further than this many standard errors (and this share of the
+contrast) from its marker's plane of levels keeps, with the other edges of that marker, its own."""
+
 _UNIT_PROFILE = np.linspace(-1.0, 1.0, PROFILE_SAMPLES)
 _SEGMENTS = np.arange(PROFILE_SAMPLES - 1)
 _HALF_CELLS = np.array([-3.0, -1.0, 1.0, 3.0])
@@ -112,14 +117,16 @@ def _level_planes(
     yet follows light that changes across it. Its level at the marker's centre is the mean of
     the four edges' medians (robust to clutter and occluders, and unbiased where noise is clipped
     at black, which a mean of the levels is not); its slopes are least squares, from levels within
-    3 robust standard deviations of that. ``independent`` (E,) counts each edge's profiles with
-    independent noise: nearer ones share pixels.
+    3 robust standard deviations of that. A marker with an edge whose own median is off the plane
+    beyond both their errors keeps each edge's own median (see SAME_LEVEL_SIGMAS). ``independent``
+    (E,) counts each edge's profiles with independent noise: nearer ones share pixels.
     """
     c, e, n = levels.shape
     markers = e // 4
     h = levels.reshape(c, markers, 4 * n)
     d = where.reshape(markers, 4 * n, 2)
-    centre = _median_rows(levels).reshape(c, markers, 4).mean(axis=2)[..., None]  # (C, markers, 1)
+    edge_median = _median_rows(levels).reshape(c, markers, 4)
+    centre = edge_median.mean(axis=2)[..., None]  # (C, markers, 1)
     dev = np.where(used.reshape(markers, 4 * n), np.abs(h - centre), np.inf)
     inlier = (dev <= 3.0 * 1.4826 * _median_rows(dev)[..., None]).astype(np.float64)  # unused: inf
     # Least squares slopes; the 2x2 normal equations in closed form (numpy's batched solvers cost
@@ -141,7 +148,19 @@ def _level_planes(
     mx, my = edge_mid.reshape(1, markers, 4, 2).transpose(3, 0, 1, 2)
     at_mid = (syy[..., None] * mx**2 - 2 * sxy[..., None] * mx * my + sxx[..., None] * my**2) / det[..., None]
     spread = (math.pi / 2.0) / count[..., None] + at_mid  # (C, markers, 4)
-    var = var_res[..., None] * spread * (n / independent).reshape(1, markers, 4)
+    shared = (n / independent).reshape(1, markers, 4)
+    var = var_res[..., None] * spread * shared
+    # Where an edge's own median is further from the plane than both their errors allow, the levels
+    # are not one plane: under strong blur on small cells each edge's unmixed levels hold what its
+    # own code bits and background mixed in, and only its own level matches its profiles.
+    plane_mid = centre + (edge_mid.reshape(markers, 4, 2) @ slope[..., None])[..., 0]  # (C, markers, 4)
+    own_var = var_res[..., None] * ((math.pi / 2.0) / n) * shared
+    contrast = np.abs(centre[-1] - centre[0])[None]  # (1, markers, 1): quiet zone against border
+    allowed = np.maximum(SAME_LEVEL_SIGMAS * np.sqrt(own_var + var), SAME_LEVEL_SHARE * contrast)
+    apart = np.abs(edge_median - plane_mid) > allowed
+    own = apart.any(axis=(0, 2))  # (markers,)
+    plane = np.where(own[None, :, None], np.repeat(edge_median, n, axis=2), plane)
+    var = np.where(own[None, :, None], own_var, var)
     return plane.reshape(c, e, n), var.reshape(c, e)
 
 
