@@ -6,7 +6,7 @@ the lens (a Gaussian of σ px) and the grey levels of black and white (each a pl
 marker, for uneven light) and, where it blurs into the fitted pixels, of what lies beyond a
 one-cell quiet zone. Fitting those to the marker's pixels and half a cell of its quiet zone,
 by Gauss-Newton with robust weights, is the maximum-likelihood estimate: on rendered webcam frames
-its scatter is 1.0-1.6x the Cramér-Rao bound, against 2-3.7x for edge profiles
+its scatter is 1.0-1.6x the Cramér-Rao bound, against 1.9-3.8x for edge profiles
 (:mod:`posedetector.refine`), so it needs a quarter to half the frames for the same precision.
 
 The prediction is drawn by OpenCV, in the image: the pattern, one template pixel per drawn point,

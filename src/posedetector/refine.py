@@ -126,7 +126,7 @@ def _level_planes(
     h = levels.reshape(c, markers, 4 * n)
     d = where.reshape(markers, 4 * n, 2)
     edge_median = _median_rows(levels).reshape(c, markers, 4)
-    centre = edge_median.mean(axis=2)[..., None]  # (C, markers, 1)
+    centre = edge_median.sum(axis=2, keepdims=True) * 0.25  # (C, markers, 1)
     dev = np.where(used.reshape(markers, 4 * n), np.abs(h - centre), np.inf)
     inlier = (dev <= 3.0 * 1.4826 * _median_rows(dev)[..., None]).astype(np.float64)  # unused: inf
     # Least squares slopes; the 2x2 normal equations in closed form (numpy's batched solvers cost
@@ -158,9 +158,10 @@ def _level_planes(
     contrast = np.abs(centre[-1] - centre[0])[None]  # (1, markers, 1): quiet zone against border
     allowed = np.maximum(SAME_LEVEL_SIGMAS * np.sqrt(own_var + var), SAME_LEVEL_SHARE * contrast)
     apart = np.abs(edge_median - plane_mid) > allowed
-    own = apart.any(axis=(0, 2))  # (markers,)
-    plane = np.where(own[None, :, None], np.repeat(edge_median, n, axis=2), plane)
-    var = np.where(own[None, :, None], own_var, var)
+    if apart.any():
+        own = apart.any(axis=(0, 2))[None, :, None]  # (1, markers, 1)
+        plane = np.where(own, np.repeat(edge_median, n, axis=2), plane)
+        var = np.where(own, own_var, var)
     return plane.reshape(c, e, n), var.reshape(c, e)
 
 
