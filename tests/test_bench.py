@@ -41,3 +41,19 @@ def test_one_core_run_says_so_and_prints_the_table() -> None:
     refinements = [r.split("|")[2].strip() for r in rows]
     assert refinements == ["none / none", "subpix / subpix", "none / edges", "none / model"]
     assert all(float(r.split("|")[5].strip().rstrip("x")) > 0 for r in rows)
+
+
+def test_speed_frames_can_hold_one_marker() -> None:
+    p = subprocess.run(
+        [sys.executable, "-m", "posedetector", "bench", "--speed", "--markers", "1", "--resolutions", "480p",
+         "--frames", "1", "--repeat", "1"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    assert "(1 marker per frame)" in p.stdout
+    bad = subprocess.run(
+        [sys.executable, "-m", "posedetector", "bench", "--speed", "--markers", "0"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert bad.returncode != 0 and "--markers must be from 1 to 4" in bad.stderr
+    assert "Traceback" not in bad.stderr

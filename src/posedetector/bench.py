@@ -115,12 +115,13 @@ def speed(
     repeat: int,
     refinements: list[Refinement],
     progress: Callable[[str], None] = lambda s: None,
+    markers_per_frame: int = 3,
 ) -> list[SpeedRow]:
     rows = []
     for res in resolutions:
         w, h = RESOLUTIONS[res]
         progress(f"rendering {n_frames} frames at {res}")
-        frames = accuracy_frames(n_frames, w, h, seed=7, markers_per_frame=3)
+        frames = accuracy_frames(n_frames, w, h, seed=7, markers_per_frame=markers_per_frame)
         images = [f.image for f in frames]
         cam = frames[0].camera
         for refine in refinements:

@@ -15,6 +15,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--frames", type=int, default=20, help="rendered frames per resolution (default 20)")
     p.add_argument("--repeat", type=int, default=5, help="timings per frame per round (default 5)")
     p.add_argument(
+        "--markers",
+        type=int,
+        default=3,
+        help="markers per speed frame (default 3; the goal's accuracy frames have 1). Refinement costs "
+        "per marker, so the ratio to OpenCV grows with it",
+    )
+    p.add_argument(
         "--accuracy-frames", type=int, default=48, help="frames for the accuracy table (0 skips it)"
     )
     what = p.add_mutually_exclusive_group()
@@ -49,6 +56,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(
             "--frames and --repeat must be at least 1, --accuracy-frames at least 0, --draws at least 2"
         )
+    if not 1 <= args.markers <= 4:
+        raise InputError("--markers must be from 1 to 4 (markers per rendered speed frame)")
 
     def progress(msg: str) -> None:
         print(f"  {msg}", file=sys.stderr, flush=True)
@@ -74,11 +83,16 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if not args.accuracy:
         rows = bench.speed(
-            resolutions, args.frames, args.repeat, ["none", "subpix", "edges", "model"], progress
+            resolutions,
+            args.frames,
+            args.repeat,
+            ["none", "subpix", "edges", "model"],
+            progress,
+            args.markers,
         )
         print(
-            "\nSpeed: median time per frame, detect + pose of every marker (3 markers per frame), one "
-            f"process on {cores}"
+            f"\nSpeed: median time per frame, detect + pose of every marker ({args.markers} marker"
+            f"{'s' if args.markers != 1 else ''} per frame), one process on {cores}"
         )
         print(bench.format_speed(rows))
     if "720p" in resolutions and not args.accuracy:
