@@ -92,6 +92,15 @@ def _sides(corners: np.ndarray) -> np.ndarray:
     return np.sqrt(((corners - np.roll(corners, -1, axis=0)) ** 2).sum(axis=1))
 
 
+def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a`` x = ``b`` for a symmetric positive definite ``a`` (normal equations); a third of
+    numpy's per-call cost, which matters at a few calls per step."""
+    ok, x = cv2.solve(a, b.reshape(-1, 1), flags=cv2.DECOMP_CHOLESKY)
+    if not ok:
+        raise np.linalg.LinAlgError("normal equations not positive definite")
+    return x.ravel()
+
+
 def _apply(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
     p = pts @ h[:, :2].T + h[:, 2]
     return p[:, :2] / p[:, 2:3]
@@ -330,7 +339,7 @@ class ModelRefiner:
         sel: np.ndarray | None = None
         for iteration in range(ITERATIONS):
             h = np.append(theta, 1.0).reshape(3, 3)
-            hinv = np.linalg.inv(h)
+            hinv = cv2.invert(h)[1]
             pred = render(drawn, per_cell, crop, hinv, sigma)
             two = pred.ndim == 3
             channels = 2 if two else 1
@@ -366,7 +375,7 @@ class ModelRefiner:
             if two:
                 basis[6] = value[1]
             lw = basis * weight
-            levels = np.linalg.solve(lw @ basis.T, lw @ obs)
+            levels = _solve(lw @ basis.T, lw @ obs)
             if levels[3] <= 0:  # no contrast, or inverted: not this marker
                 return None
             residual = obs - levels @ basis
@@ -410,9 +419,9 @@ class ModelRefiner:
             norm = np.sqrt(np.diag(normal)) + 1e-300
             outer = np.outer(norm, norm)
             scaled = normal / outer
-            step = np.linalg.solve(scaled, (weighted @ residual) / norm) / norm
+            step = _solve(scaled, (weighted @ residual) / norm) / norm
             theta = theta + step[:8]
-            sigma = float(np.clip(sigma + step[8], 0.3, MAX_SIGMA_PX))
+            sigma = min(max(sigma + float(step[8]), 0.3), MAX_SIGMA_PX)
             result = (scaled, outer, noise)
             if two:  # from now on one channel, the background at the level just fitted, in white's units
                 share = np.float32(levels[6] / levels[3])
