@@ -71,25 +71,25 @@ MAX_MOVE_CELLS = 0.5
 def _homography(corners: np.ndarray, n: int) -> np.ndarray:
     """(3, 3) map from cell-grid (u, v) — the marker's outer corners at (0, 0), (n, 0), (n, n),
     (0, n) in OpenCV's corner order — to the points ``corners`` (4, 2)."""
-    src = np.array([[0.0, 0.0], [n, 0.0], [n, n], [0.0, n]])
-    a = np.zeros((8, 8))
-    b = np.zeros(8)
-    for k, ((x, y), (u, v)) in enumerate(zip(src, corners, strict=True)):
-        a[2 * k] = [x, y, 1.0, 0.0, 0.0, 0.0, -u * x, -u * y]
-        a[2 * k + 1] = [0.0, 0.0, 0.0, x, y, 1.0, -v * x, -v * y]
-        b[2 * k], b[2 * k + 1] = u, v
-    return np.append(np.linalg.solve(a, b), 1.0).reshape(3, 3)
+    # OpenCV's takes 32-bit points: ~1e-5 px off, a thousandth of the starting corners' error,
+    # which the fit's steps remove; an eighth of the time of an 8x8 system solved by numpy.
+    src = np.array([[0.0, 0.0], [n, 0.0], [n, n], [0.0, n]], np.float32)
+    return cv2.getPerspectiveTransform(src, np.asarray(corners, np.float32))
+
+
+_NEXT = np.array([1, 2, 3, 0])
+_OPPOSITE = np.array([2, 3, 0, 1])
 
 
 def _across(corners: np.ndarray) -> np.ndarray:
     """Widths (4,) of a quadrilateral across each side: from its middle to the opposite side's, px."""
-    mids = (corners + np.roll(corners, -1, axis=0)) / 2.0
-    return np.sqrt(((mids - np.roll(mids, -2, axis=0)) ** 2).sum(axis=1))
+    mids = (corners + corners[_NEXT]) / 2.0
+    return np.sqrt(((mids - mids[_OPPOSITE]) ** 2).sum(axis=1))
 
 
 def _sides(corners: np.ndarray) -> np.ndarray:
     """Lengths (4,) of a quadrilateral's sides, px."""
-    return np.sqrt(((corners - np.roll(corners, -1, axis=0)) ** 2).sum(axis=1))
+    return np.sqrt(((corners - corners[_NEXT]) ** 2).sum(axis=1))
 
 
 def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -443,7 +443,7 @@ class ModelRefiner:
             return None
         scaled, outer, noise = result
         self._sigma_px = sigma
-        cov_entries = (np.linalg.inv(scaled) / outer)[:8, :8] * noise**2
+        cov_entries = (cv2.invert(scaled, flags=cv2.DECOMP_CHOLESKY)[1] / outer)[:8, :8] * noise**2
         jc = _entry_jacobian(square, plane_corners, h).reshape(8, 8)  # ∂corners/∂entries
         to_px = np.tile([fx, fy], 4) * crop.shrink
         return corners, (jc @ cov_entries @ jc.T) * to_px[:, None] * to_px[None, :]
