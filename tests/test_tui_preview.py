@@ -182,3 +182,46 @@ def test_recording_slot_ignores_writes_when_stopped(tmp_path: Path) -> None:
     summary = slot.stop()
     assert summary is not None and summary.frames == 1 and rec.jsonl_path.exists()
     assert slot.stop() is None
+
+
+async def _preview_app_run(image: np.ndarray) -> list[tuple]:
+    from textual.app import App, ComposeResult
+
+    from posedetector.tui.widgets.preview import Preview
+
+    class One(App):
+        CSS = "Preview { border: round white; width: 42; height: 100%; }"
+
+        def compose(self) -> ComposeResult:
+            yield Preview(id="p")
+
+    seen = []
+    app = One()
+    async with app.run_test(size=(60, 24)) as pilot:
+        preview = app.query_one(Preview)
+        await pilot.pause()
+        preview.show_image(image)
+        for size in ((60, 24), (60, 14)):
+            await pilot.resize_terminal(*size)
+            await pilot.pause()
+            await pilot.pause()
+            pic = preview.picture
+            top = (preview.size.height - pic.height) // 2
+            last = preview.render_line(top + pic.height - 1)
+            colours = {seg.style.bgcolor.get_truecolor() for seg in last if seg.style and seg.style.bgcolor}
+            seen.append((tuple(preview.size), pic.area, pic.width, pic.height, colours))
+    return seen
+
+
+def test_the_picture_fits_inside_the_preview_border_and_refits_on_resize() -> None:
+    # A 4:3 frame whose bottom rows are red: the whole picture, red row included, is drawn inside
+    # the border (it was once made for the outer size, and lost its last rows and columns).
+    import asyncio
+
+    image = np.zeros((480, 640, 3), np.uint8)
+    image[-24:] = (0, 0, 255)
+    seen = asyncio.run(_preview_app_run(image))
+    for size, area, width, height, colours in seen:
+        assert area == size and width <= size[0] and height <= size[1]
+        assert any(c[0] > 200 and c[2] < 50 for c in colours), colours
+    assert [s for s, *_ in seen] == [(40, 22), (40, 12)]  # inside the border; then it shrank

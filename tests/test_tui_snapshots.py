@@ -25,6 +25,7 @@ from textual.widgets import Input
 from posedetector.config import GenerateSettings, Settings
 from posedetector.sources.discovery import synthetic_camera
 from posedetector.tui.screens.base import LiveScreen
+from posedetector.tui.widgets.preview import Preview
 from test_tui_support import FAKE_CAMERA, make_test_app, real_camera_settings, screen_text, wait_for
 
 SNAPSHOTS = Path(__file__).parent / "snapshots"
@@ -73,6 +74,18 @@ async def settle(pilot, app) -> None:  # noqa: ANN001
         box.cursor_blink = False
     await pilot.pause()
     await pilot.pause()
+    # The table fills after the first frame and the preview shrinks; its picture is refitted when
+    # the resize is handled, which under load can come later: wait until it fits, twice running.
+    previews = list(screen.query(Preview))
+
+    def fitted() -> bool:
+        return all(p.picture is None or p.picture.area == (p.size.width, p.size.height) for p in previews)
+
+    for _ in range(2):
+        await wait_for(pilot, fitted, what="the picture to fit its preview")
+        await asyncio.sleep(0.05)
+        await pilot.pause()
+    await wait_for(pilot, fitted, what="the picture to fit its preview")
 
 
 @pytest.mark.parametrize(

@@ -213,9 +213,11 @@ class Preview(Widget):
             self.refresh()
 
     def on_resize(self, event: events.Resize) -> None:
-        self.cells = (event.size.width, event.size.height)
+        # The event's size is the widget's outer one; the picture goes inside the border.
+        self.cells = (self.size.width, self.size.height)
         if self._image is not None:
             self._picture = make_picture(self._image, *self.cells, self._interpolation, self._overlay)
+            self.refresh()  # the lines drawn for the new size may have used the old picture
 
     def notify_style_update(self) -> None:
         super().notify_style_update()
