@@ -18,8 +18,8 @@ C speed. A step moves the pattern under the pixels, so the Jacobian is the predi
 times each pixel's motion; a Gaussian's change with its σ is σ times the Laplacian of the blurred
 image. Markers with cells over 12 px are fitted on the image shrunk by an integer factor (their
 pixels' areas averaged), so the cost stops growing with the marker's size: such markers are
-measured to hundredths of a millimetre either way. It costs 1.3-2.8x OpenCV's detection per frame
-of three markers, mostly the fixed cost of each step's calls.
+measured to hundredths of a millimetre either way. On one core it costs 1.3-2.2x OpenCV's
+detection per frame of three markers, mostly the fixed cost of each step's calls.
 
 The edge fit starts it and checks it: where the two disagree beyond the edge fit's own
 uncertainty, the image is not what the model describes (a sharpened JPEG, a quiet zone of another
