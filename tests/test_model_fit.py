@@ -12,7 +12,7 @@ from posedetector import dictionaries
 from posedetector.bench import pipeline_method
 from posedetector.evaluation import accuracy_frames, evaluate
 from posedetector.markers import MarkerDetector
-from posedetector.model_fit import MARGIN_CELLS, ModelRefiner, _Crop, render, template
+from posedetector.model_fit import MARGIN_CELLS, ModelRefiner, _Crop, _homography, render, template
 from posedetector.pipeline import PosePipeline
 from posedetector.pose import marker_object_points
 from posedetector.settings import TagSettings
@@ -152,6 +152,8 @@ def test_gives_up_instead_of_failing() -> None:
     cells = dictionaries.marker_cells("DICT_6X6_250", 7)
     collinear = np.array([[100.0, 100.0], [150.0, 100.0], [200.0, 100.0], [250.0, 100.0]])
     assert refiner.refine(image, collinear, cells) is None
+    with pytest.raises(np.linalg.LinAlgError):  # not a degenerate homography to fit from
+        _homography(collinear, 8)
     assert refiner.refine(image, np.full((4, 2), np.nan), cells) is None
     tiny = np.array([[100.0, 100.0], [105.0, 100.0], [105.0, 105.0], [100.0, 105.0]])
     assert refiner.refine(image, tiny, cells) is None  # cells under 2 px

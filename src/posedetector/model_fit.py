@@ -35,6 +35,7 @@ import cv2
 import numpy as np
 
 from posedetector.camera_model import CameraModel
+from posedetector.refine import _NEXT, _OPPOSITE  # a quadrilateral's next and opposite corners
 
 ITERATIONS = 6
 """Most Gauss-Newton steps from the edge-fitted corners (they start within a few hundredths of a
@@ -74,11 +75,11 @@ def _homography(corners: np.ndarray, n: int) -> np.ndarray:
     # OpenCV's takes 32-bit points: ~1e-5 px off, a thousandth of the starting corners' error,
     # which the fit's steps remove; an eighth of the time of an 8x8 system solved by numpy.
     src = np.array([[0.0, 0.0], [n, 0.0], [n, n], [0.0, n]], np.float32)
-    return cv2.getPerspectiveTransform(src, np.asarray(corners, np.float32))
-
-
-_NEXT = np.array([1, 2, 3, 0])
-_OPPOSITE = np.array([2, 3, 0, 1])
+    h = cv2.getPerspectiveTransform(src, np.asarray(corners, np.float32))
+    # Three corners in a line give no homography; OpenCV returns a degenerate one instead of failing.
+    if not np.isfinite(h).all() or cv2.invert(h, flags=cv2.DECOMP_SVD)[0] < 1e-9:
+        raise np.linalg.LinAlgError("corners in a line: no homography")
+    return h
 
 
 def _across(corners: np.ndarray) -> np.ndarray:
@@ -339,7 +340,9 @@ class ModelRefiner:
         sel: np.ndarray | None = None
         for iteration in range(ITERATIONS):
             h = np.append(theta, 1.0).reshape(3, 3)
-            hinv = cv2.invert(h)[1]
+            invertible, hinv = cv2.invert(h)
+            if not invertible:  # OpenCV's LU returns 0 for a singular matrix
+                raise np.linalg.LinAlgError("singular homography")
             pred = render(drawn, per_cell, crop, hinv, sigma)
             two = pred.ndim == 3
             channels = 2 if two else 1
