@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import io
 import json
 import threading
@@ -13,6 +14,7 @@ import numpy as np
 import pytest
 from rich.console import Console
 from rich.text import Text
+from textual.app import App, ComposeResult
 
 from posedetector.errors import SourceError
 from posedetector.pipeline import FrameResult
@@ -20,7 +22,7 @@ from posedetector.pose import MarkerPose
 from posedetector.sources.base import Frame, FrameSource, SourceInfo
 from posedetector.tui.live import FrameGrabber, RateMeter, SourceRegistry
 from posedetector.tui.recording import CSV_COLUMNS, PoseRecorder, RecordingSlot
-from posedetector.tui.widgets.preview import HALF_BLOCK, Overlay, fit_cells, make_picture
+from posedetector.tui.widgets.preview import HALF_BLOCK, Overlay, Preview, fit_cells, make_picture
 
 
 def cells(picture) -> list[list[tuple[tuple[int, int, int], tuple[int, int, int], str]]]:  # noqa: ANN001
@@ -185,10 +187,6 @@ def test_recording_slot_ignores_writes_when_stopped(tmp_path: Path) -> None:
 
 
 async def _preview_app_run(image: np.ndarray) -> list[tuple]:
-    from textual.app import App, ComposeResult
-
-    from posedetector.tui.widgets.preview import Preview
-
     class One(App):
         CSS = "Preview { border: round white; width: 42; height: 100%; }"
 
@@ -216,8 +214,6 @@ async def _preview_app_run(image: np.ndarray) -> list[tuple]:
 def test_the_picture_fits_inside_the_preview_border_and_refits_on_resize() -> None:
     # A 4:3 frame whose bottom rows are red: the whole picture, red row included, is drawn inside
     # the border (it was once made for the outer size, and lost its last rows and columns).
-    import asyncio
-
     image = np.zeros((480, 640, 3), np.uint8)
     image[-24:] = (0, 0, 255)
     seen = asyncio.run(_preview_app_run(image))
