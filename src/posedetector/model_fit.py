@@ -73,11 +73,13 @@ def _homography(corners: np.ndarray, n: int) -> np.ndarray:
     """(3, 3) map from cell-grid (u, v) — the marker's outer corners at (0, 0), (n, 0), (n, n),
     (0, n) in OpenCV's corner order — to the points ``corners`` (4, 2)."""
     # OpenCV's takes 32-bit points: ~1e-5 px off, a thousandth of the starting corners' error,
-    # which the fit's steps remove; an eighth of the time of an 8x8 system solved by numpy.
+    # which the fit's steps remove; a fraction of the time of an 8x8 system solved by numpy.
     src = np.array([[0.0, 0.0], [n, 0.0], [n, n], [0.0, n]], np.float32)
     h = cv2.getPerspectiveTransform(src, np.asarray(corners, np.float32))
-    # Three corners in a line give no homography; OpenCV returns a degenerate one instead of failing.
-    if not np.isfinite(h).all() or cv2.invert(h, flags=cv2.DECOMP_SVD)[0] < 1e-9:
+    # Three corners in a line give no homography, and OpenCV returns a degenerate one instead of
+    # failing. A real one's determinant is about the square of a cell's size: over 1e-7 for cells
+    # of 2 px in normalized coordinates (fx up to 5000 px); the degenerate ones, ~1e-17.
+    if not abs(cv2.determinant(h)) > 1e-12:  # NaN included
         raise np.linalg.LinAlgError("corners in a line: no homography")
     return h
 
