@@ -25,6 +25,11 @@ OPENCV_REFINEMENTS: dict[str, int] = {
 REFINEMENTS = ("edges", "model", *OPENCV_REFINEMENTS)
 
 
+def corner_sigma_px(cov: np.ndarray | None) -> float | None:
+    """RMS standard error (px) of a corner coordinate from the corners' (8, 8) covariance px²."""
+    return None if cov is None else float(np.sqrt(np.trace(cov) / 8.0))
+
+
 @dataclass(frozen=True)
 class Detection:
     """A decoded marker: ``corners_px`` (4, 2) in OpenCV's order (top-left, then clockwise)."""
@@ -37,9 +42,7 @@ class Detection:
     @property
     def corner_sigma_px(self) -> float | None:
         """RMS standard error of a corner coordinate, px (None when not measured)."""
-        if self.corner_cov_px is None:
-            return None
-        return float(np.sqrt(np.trace(self.corner_cov_px) / 8.0))
+        return corner_sigma_px(self.corner_cov_px)
 
 
 def detector_parameters(refine: Refinement = "edges") -> cv2.aruco.DetectorParameters:
@@ -105,8 +108,7 @@ class MarkerDetector:
                     pts[k], covs[k] = r
             if self.refine == "model":
                 for k, (marker_id, _) in enumerate(found):
-                    cov = covs[k]  # the edge fit's: how far the model may disagree with it
-                    sigma = None if cov is None else float(np.sqrt(np.trace(cov) / 8.0))
+                    sigma = corner_sigma_px(covs[k])  # the edge fit's: how far the model may disagree
                     cells = dictionaries.marker_cells(self.dictionary, marker_id)
                     fitted = self._model.refine(gray, pts[k], cells, sigma)
                     if fitted is not None:
