@@ -16,6 +16,8 @@ import numpy as np
 from posedetector.errors import CalibrationFileError
 
 VALID_DIST_LENGTHS = (4, 5, 8, 12, 14)
+FEW_POINTS = 64
+"""Up to this many points are distorted by OpenCV (its fixed cost is lower than numpy's)."""
 
 
 def _check_intrinsics(camera_matrix: np.ndarray, dist_coeffs: np.ndarray, where: str) -> None:
@@ -120,11 +122,12 @@ class CameraModel:
         """Ideal normalized coordinates (x/z, y/z), shape (..., 2), to distorted pixels, same shape.
 
         OpenCV's model, evaluated in numpy for up to 8 coefficients (radial, tangential, rational):
-        for a few thousand points several times cheaper than ``cv2.projectPoints``' set-up.
+        for a few thousand points several times cheaper than ``cv2.projectPoints``, which is cheaper
+        for a few points (a quarter of the time for 4 points, the same for about 100).
         """
         pts = np.asarray(points, dtype=np.float64)
         d = self.dist_coeffs
-        if d.size > 8:  # thin prism / tilted sensor terms: leave them to OpenCV
+        if d.size > 8 or 0 < pts.size <= 2 * FEW_POINTS:  # thin prism / tilted sensor terms, or few points
             flat = pts.reshape(-1, 2)
             obj = np.concatenate([flat, np.ones((len(flat), 1))], axis=1)
             return self.project(obj, np.zeros(3), np.zeros(3)).reshape(pts.shape)

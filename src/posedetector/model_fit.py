@@ -56,7 +56,11 @@ is averaged; at most MAX_SUBPIXELS per working pixel of a shrunk image."""
 MAX_SUBPIXELS = 4
 MAX_SIGMA_PX = 2.5
 PAD_PX = 8
-"""Crop beyond the fitted pixels: the reach of the largest blur (3 σ) and the derivative filters."""
+"""Most crop beyond the fitted pixels, working px: the reach of the largest blur (3 σ) and the
+derivative filters."""
+SIGMA_HEADROOM_PX = 0.3
+"""The crop reaches as far as a blur this much wider than the last fit's (under 8 px): drawing
+fewer pixels. A fit whose blur would grow further is drawn again on a wider crop."""
 NODE_PX = 4
 """Spacing of the points undistorted exactly; between them, linear (under 2e-3 px for webcam lenses)."""
 MAX_CELL_PX = 12.0
@@ -149,9 +153,18 @@ def template(cells: np.ndarray, per_cell: int, beyond: bool) -> np.ndarray:
 class _Crop:
     """One marker's pixels, maybe shrunk, and the undistorted plane coordinates of their centres."""
 
-    def __init__(self, refiner: ModelRefiner, gray: np.ndarray, box: tuple[int, int, int, int], shrink: int):
+    def __init__(
+        self,
+        refiner: ModelRefiner,
+        gray: np.ndarray,
+        box: tuple[int, int, int, int],
+        shrink: int,
+        reach: float = MAX_SIGMA_PX,
+    ):
         x0, y0, x1, y1 = box
         self.shrink = shrink
+        self.reach = reach
+        """The widest blur (σ, image px) the crop's margin holds."""
         self.subpixels = min(SUBPIXELS * shrink, MAX_SUBPIXELS)
         image = gray[y0:y1, x0:x1]
         if shrink > 1:
@@ -296,7 +309,8 @@ class ModelRefiner:
         cell_px = float(sides.max()) / n
         shrink = max(1, int(cell_px // (MAX_CELL_PX / 2.0))) if cell_px > MAX_CELL_PX else 1
         height, width = gray.shape
-        pad = PAD_PX * shrink
+        reach = min(self._sigma_px + SIGMA_HEADROOM_PX, MAX_SIGMA_PX)
+        pad = min(math.ceil(3.0 * reach / shrink) + 2, PAD_PX) * shrink
         # Sides on the node grid (see _Crop) where the image allows, else whole working pixels.
         whole = math.lcm(NODE_PX, shrink)  # a width of whole nodes and whole working pixels
         (lo_x, lo_y), (hi_x, hi_y) = ring.min(axis=0), ring.max(axis=0)
@@ -311,7 +325,7 @@ class ModelRefiner:
             y1 = y0 + (height - y0) // shrink * shrink
         if (x1 - x0) // shrink < 2 * PAD_PX or (y1 - y0) // shrink < 2 * PAD_PX:
             return None
-        crop = _Crop(self, gray, (x0, y0, x1, y1), shrink)
+        crop = _Crop(self, gray, (x0, y0, x1, y1), shrink, reach)
         per_cell = min(max(round(crop.subpixels * side_px / (n * shrink)), 2), 48)
         return crop, per_cell, h
 
@@ -353,15 +367,17 @@ class ModelRefiner:
             if sel is None:
                 # The fitted pixels: inside the quiet-zone ring and not flat (those for the levels
                 # only, one in FLAT_SAMPLE), chosen once on the first prediction.
-                uv = cv2.perspectiveTransform(crop.plane, hinv).reshape(-1, 2)
-                inside = ((uv > -MARGIN_CELLS) & (uv < n + MARGIN_CELLS)).all(axis=1)
+                uv = cv2.perspectiveTransform(crop.plane, hinv)
+                lo, hi = -MARGIN_CELLS, n + MARGIN_CELLS
+                inside = cv2.inRange(uv, (lo, lo), (hi, hi)).ravel() > 0
                 busy = inside & (np.abs(grad_x[:, 0]) + np.abs(grad_y[:, 0]) > BUSY * crop.shrink)
                 flat = np.flatnonzero(inside & ~busy)[::FLAT_SAMPLE]
                 sel = np.sort(np.concatenate([np.flatnonzero(busy), flat]))
                 count = len(sel)
                 if count < 8 * n:
                     return None
-                px, py = crop.plane.reshape(-1, 2)[sel].T.astype(np.float64)
+                plane_sel = crop.plane.reshape(-1, 2)[sel].astype(np.float64)
+                px, py = plane_sel.T
                 obs = crop.image.ravel()[sel].astype(np.float64)
                 span = float(max(crop.width, crop.height))
                 gx = (sel % crop.width - 0.5 * crop.width) / span
@@ -371,6 +387,7 @@ class ModelRefiner:
                 basis = jac[9:]
                 basis[0], basis[1], basis[2] = 1.0, gx, gy
                 weight = np.ones(count)
+                uv1 = np.ones((3, count))  # each fitted pixel's point on the cell grid, (u, v, 1)
             value = pred.reshape(-1, channels)[sel].T.astype(np.float64)
             # Grey levels: black and white each a plane across the marker, the background one level
             # (linear given the rest).
@@ -395,26 +412,20 @@ class ModelRefiner:
             weight = np.where(a <= 1.0, 1.0, 1.0 / np.maximum(a, 1e-12)) * (a < 2.5)
             # A pixel shows the grid point (u, v) = H⁻¹ x; a change of H moves that point's image by
             # ∂x/∂H, and the pattern under the pixel by the opposite: -∇pred · ∂x/∂H.
-            d = hinv[2, 0] * px + hinv[2, 1] * py + hinv[2, 2]
-            u = (hinv[0, 0] * px + hinv[0, 1] * py + hinv[0, 2]) / d
-            v = (hinv[1, 0] * px + hinv[1, 1] * py + hinv[1, 2]) / d
-            den = h[2, 0] * u + h[2, 1] * v + 1.0
+            uv1[:2] = cv2.perspectiveTransform(plane_sel[:, None, :], hinv)[:, 0].T
+            # x = H (u, v, 1) / den with den = h3 · (u, v, 1), which is 1 / (hinv3 · (x, y, 1)).
+            inv_den = hinv[2, 0] * px + hinv[2, 1] * py + hinv[2, 2]
             # The picture's gradient: each channel's times its level.
             slope_x, slope_y = contrast * grad_x[sel, 0], contrast * grad_y[sel, 0]
             if two:
                 slope_x += other * grad_x[sel, 1]
                 slope_y += other * grad_y[sel, 1]
-            along_x = slope_x * (-fx) / den
-            along_y = slope_y * (-fy) / den
-            np.multiply(along_x, u, out=jac[0])
-            np.multiply(along_x, v, out=jac[1])
-            jac[2] = along_x
-            np.multiply(along_y, u, out=jac[3])
-            np.multiply(along_y, v, out=jac[4])
-            jac[5] = along_y
+            along_x = slope_x * (-fx) * inv_den
+            along_y = slope_y * (-fy) * inv_den
+            np.multiply(uv1, along_x, out=jac[0:3])
+            np.multiply(uv1, along_y, out=jac[3:6])
             back = -(along_x * px + along_y * py)
-            np.multiply(back, u, out=jac[6])
-            np.multiply(back, v, out=jac[7])
+            np.multiply(uv1[:2], back, out=jac[6:8])
             lap = cv2.Laplacian(pred, cv2.CV_32F, ksize=1).reshape(-1, channels)[sel]
             curvature = contrast * lap[:, 0] + (other * lap[:, 1] if two else 0.0)
             np.multiply(curvature, sigma / crop.shrink**2, out=jac[8])  # ∂/∂σ = σ∇² (image px)
@@ -426,7 +437,7 @@ class ModelRefiner:
             scaled = normal / outer
             step = _solve(scaled, (weighted @ residual) / norm) / norm
             theta = theta + step[:8]
-            sigma = min(max(sigma + float(step[8]), 0.3), MAX_SIGMA_PX)
+            sigma = min(max(sigma + float(step[8]), 0.3), crop.reach)
             result = (scaled, outer, noise)
             if two:  # from now on one channel, the background at the level just fitted, in white's units
                 share = np.float32(levels[6] / levels[3])
@@ -440,6 +451,9 @@ class ModelRefiner:
                 break
         if result is None:
             return None
+        if sigma >= crop.reach and crop.reach < MAX_SIGMA_PX:  # blurrier than the crop holds
+            self._sigma_px = min(2.0 * crop.reach, MAX_SIGMA_PX)
+            return self._fit(gray, corners_px, cells)
         h = np.append(theta, 1.0).reshape(3, 3)
         corners = self.to_pixels(plane_corners)
         side_px = float(_sides(start).min())
