@@ -21,6 +21,10 @@ def test_distort_normalized_matches_project_points(dist: tuple) -> None:
     cam = CameraModel(
         np.array([[900.0, 0.0, 640.0], [0.0, 910.0, 360.0], [0.0, 0.0, 1.0]]), np.array(dist), (1280, 720)
     )
-    xy = np.random.default_rng(0).uniform(-0.8, 0.8, (3, 50, 2))
-    expected = cam.project(np.c_[xy.reshape(-1, 2), np.ones(150)], np.zeros(3), np.zeros(3)).reshape(3, 50, 2)
-    np.testing.assert_allclose(cam.distort_normalized(xy), expected, atol=1e-9)
+    # Many points are distorted in numpy, a few (FEW_POINTS) by OpenCV: both, in any shape.
+    for shape in [(3, 50, 2), (2, 2, 2), (4, 2), (0, 2)]:
+        xy = np.random.default_rng(0).uniform(-0.8, 0.8, shape)
+        flat = xy.reshape(-1, 2)
+        obj = np.c_[flat, np.ones(len(flat))]
+        expected = cam.project(obj, np.zeros(3), np.zeros(3)) if len(flat) else flat
+        np.testing.assert_allclose(cam.distort_normalized(xy), expected.reshape(shape), atol=1e-9)

@@ -203,3 +203,27 @@ def test_crop_plane_is_the_undistorted_pixel_centres(shrink: int, box: tuple[int
     error_px = np.abs(crop.plane - exact)[2:-2, 2:-2] * (camera.fx, camera.fy)
     assert error_px.max() < 3e-3
     assert crop.fine_plane.shape == (crop.height * crop.subpixels, crop.width * crop.subpixels, 2)
+
+
+def test_a_blur_wider_than_the_crop_holds_is_fitted_on_a_wider_crop() -> None:
+    # The crop's margin holds the last fit's blur and a little more (SIGMA_HEADROOM_PX). A fresh
+    # refiner starts from σ 0.8 px; on a marker blurred by σ 2.2 px it must notice that its crop
+    # is too narrow and fit again on a wider one, ending where a refiner that started at 2.2 does.
+    camera = default_camera(1280, 720)
+    rvec = matrix_to_rvec(rot_x(25.0) @ FACING_CAMERA)
+    tvec = np.array([-15.0, 10.0, 500.0])
+    target = MarkerTarget("DICT_6X6_250", 5, 50.0)
+    radiance = Renderer(camera, 4).render([Placement(target, rvec, tvec)], 0.6)
+    image = to_uint8(apply_camera(radiance, Effects(2.2, 0.0, 0.0, 0.0, False), np.random.default_rng(0)))
+    truth = camera.project(marker_object_points(50.0), rvec, tvec)
+    (found,) = MarkerDetector("DICT_6X6_250", "edges").detect(image, camera)
+    cells = dictionaries.marker_cells("DICT_6X6_250", 5)
+    fresh, primed = ModelRefiner(camera), ModelRefiner(camera)
+    primed._sigma_px = 2.2
+    first = fresh.refine(image, found.corners_px, cells)
+    second = primed.refine(image, found.corners_px, cells)
+    assert first is not None and second is not None
+    assert fresh._sigma_px == pytest.approx(primed._sigma_px, abs=0.01)
+    assert fresh._sigma_px > 2.0
+    assert np.abs(first[0] - second[0]).max() < 2e-3
+    assert np.abs(first[0] - truth).max() < 0.03
