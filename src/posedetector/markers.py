@@ -11,11 +11,13 @@ import numpy as np
 from posedetector import dictionaries
 from posedetector.camera_model import CameraModel
 from posedetector.model_fit import ModelRefiner
-from posedetector.refine import EdgeRefiner
+from posedetector.refine import CONTOUR_INSET_PX, EdgeRefiner, _expand
+from posedetector.template_fit import TemplateRefiner
 
 Refinement = Literal["edges", "model", "none", "subpix", "contour", "apriltag"]
 # OpenCV's own refinements; "edges" is ours (posedetector.refine) on top of unrefined corners, and
-# "model" (posedetector.model_fit) fits the decoded marker to its pixels, from the edges' corners.
+# "model" fits the decoded marker to its pixels: from OpenCV's corners (posedetector.template_fit),
+# or where that gives up, from the edges' corners (posedetector.model_fit).
 OPENCV_REFINEMENTS: dict[str, int] = {
     "none": cv2.aruco.CORNER_REFINE_NONE,
     "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
@@ -45,9 +47,19 @@ class Detection:
         return corner_sigma_px(self.corner_cov_px)
 
 
+def opencv_refinement(refine: Refinement) -> int:
+    """OpenCV's corner refinement under ours: none under the edge fit (it expects OpenCV's raw
+    corners); under the model refinement, lines fitted to each marker's contour, where its
+    template fit starts: half as far off as the raw corners (0.44 against 0.89 px at 480p, worst
+    corner), so a step fewer in three, for no measurable time (1.00x the raw detection's)."""
+    if refine == "model":
+        return cv2.aruco.CORNER_REFINE_CONTOUR
+    return OPENCV_REFINEMENTS.get(refine, cv2.aruco.CORNER_REFINE_NONE)
+
+
 def detector_parameters(refine: Refinement = "edges") -> cv2.aruco.DetectorParameters:
     params = cv2.aruco.DetectorParameters()
-    params.cornerRefinementMethod = OPENCV_REFINEMENTS.get(refine, cv2.aruco.CORNER_REFINE_NONE)
+    params.cornerRefinementMethod = opencv_refinement(refine)
     return params
 
 
@@ -70,13 +82,29 @@ class MarkerDetector:
         self.dictionary = dictionaries.info(dictionary).name
         if refine not in REFINEMENTS:
             raise ValueError(f"unknown refinement {refine!r}")
-        self.refine = refine
+        self._refine_name: Refinement = refine
         self._cells = dictionaries.info(self.dictionary).bits + 2
         self._refiner: EdgeRefiner | None = None  # made for the camera of the last frame
         self._model = ModelRefiner(None)
+        self._template = TemplateRefiner(None, self._model)
         self._detector = cv2.aruco.ArucoDetector(
             dictionaries.get_dictionary(self.dictionary), params or detector_parameters(refine)
         )
+
+    @property
+    def refine(self) -> Refinement:
+        """The corner refinement; it may be changed between frames (the TUI's ``m``)."""
+        return self._refine_name
+
+    @refine.setter
+    def refine(self, refine: Refinement) -> None:
+        if refine not in REFINEMENTS:
+            raise ValueError(f"unknown refinement {refine!r}")
+        if opencv_refinement(refine) != opencv_refinement(self._refine_name):
+            params = self._detector.getDetectorParameters()
+            params.cornerRefinementMethod = opencv_refinement(refine)
+            self._detector.setDetectorParameters(params)
+        self._refine_name = refine
 
     def detect(self, image: np.ndarray, camera: CameraModel | None = None) -> list[Detection]:
         """Every marker in the frame."""
@@ -103,13 +131,29 @@ class MarkerDetector:
             if self._refiner is None or self._refiner.camera is not camera:
                 self._refiner = EdgeRefiner(camera)
                 self._model = ModelRefiner(camera)
-            for k, r in enumerate(self._refiner.refine_many(gray, pts, self._cells)):
-                if r is not None:
-                    pts[k], covs[k] = r
+                self._template = TemplateRefiner(camera, self._model)
+            todo = list(range(len(pts)))
             if self.refine == "model":
-                for k, (marker_id, _) in enumerate(found):
-                    sigma = corner_sigma_px(covs[k])  # the edge fit's: how far the model may disagree
+                # OpenCV's edges run through the border's outermost dark pixels: start half a
+                # pixel out. Where the template fit gives up, the edge fit and the model fit follow.
+                todo = []
+                for k, (marker_id, c) in enumerate(found):
                     cells = dictionaries.marker_cells(self.dictionary, marker_id)
+                    fitted = self._template.refine(gray, _expand(c[None], CONTOUR_INSET_PX)[0], cells)
+                    if fitted is None:
+                        todo.append(k)
+                    else:
+                        pts[k], covs[k] = fitted
+            if todo:
+                for k, r in zip(
+                    todo, self._refiner.refine_many(gray, [pts[k] for k in todo], self._cells), strict=True
+                ):
+                    if r is not None:
+                        pts[k], covs[k] = r
+            if self.refine == "model":
+                for k in todo:
+                    sigma = corner_sigma_px(covs[k])  # the edge fit's: how far the model may disagree
+                    cells = dictionaries.marker_cells(self.dictionary, found[k][0])
                     fitted = self._model.refine(gray, pts[k], cells, sigma)
                     if fitted is not None:
                         pts[k], covs[k] = fitted

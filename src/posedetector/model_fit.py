@@ -18,12 +18,14 @@ C speed. A step moves the pattern under the pixels, so the Jacobian is the predi
 times each pixel's motion; a Gaussian's change with its σ is σ times the Laplacian of the blurred
 image. Markers with cells over 12 px are fitted on the image shrunk by an integer factor (their
 pixels' areas averaged), so the cost stops growing with the marker's size: such markers are
-measured to hundredths of a millimetre either way. On one core it costs 1.3-2.2x OpenCV's
-detection per frame of three markers, mostly the fixed cost of each step's calls.
+measured to hundredths of a millimetre either way. After the edge fit it costs 2-5 ms per marker
+at 480p on one core, mostly the fixed cost of each step's calls.
 
-The edge fit starts it and checks it: where the two disagree beyond the edge fit's own
-uncertainty, the image is not what the model describes (a sharpened JPEG, a quiet zone of another
-white), and the edge fit's corners are kept.
+The ``model`` refinement first tries the cheaper template fit (:mod:`posedetector.template_fit`,
+the same model drawn once per marker) from OpenCV's corners; this fit is for the markers where
+that gives up. The edge fit starts it and checks it: where the two disagree beyond the edge fit's
+own uncertainty, the image is not what the model describes (a sharpened JPEG, a quiet zone of
+another white), and the edge fit's corners are kept.
 """
 
 from __future__ import annotations
@@ -160,11 +162,14 @@ class _Crop:
         box: tuple[int, int, int, int],
         shrink: int,
         reach: float = MAX_SIGMA_PX,
+        drawn: bool = True,
     ):
         x0, y0, x1, y1 = box
         self.shrink = shrink
         self.reach = reach
         """The widest blur (σ, image px) the crop's margin holds."""
+        self.ring_px: np.ndarray | None = None
+        """The fitted ring's outer corners (4, 2), image px (set by ``ModelRefiner.prepare``)."""
         self.subpixels = min(SUBPIXELS * shrink, MAX_SUBPIXELS)
         image = gray[y0:y1, x0:x1]
         if shrink > 1:
@@ -196,10 +201,15 @@ class _Crop:
             plane = refiner.to_plane(self.to_pixels(nodes.reshape(-1, 2)))
             coarse = plane.reshape(hs, ws, 2).astype(np.float32)
         self.plane = cv2.resize(coarse, (self.width, self.height), interpolation=cv2.INTER_LINEAR)
-        self.fine_plane = cv2.resize(
-            coarse,
-            (self.width * self.subpixels, self.height * self.subpixels),
-            interpolation=cv2.INTER_LINEAR,
+        # The points the model is drawn at (not needed by the template fit, which draws nothing here).
+        self.fine_plane = (
+            cv2.resize(
+                coarse,
+                (self.width * self.subpixels, self.height * self.subpixels),
+                interpolation=cv2.INTER_LINEAR,
+            )
+            if drawn
+            else None
         )
 
     def to_pixels(self, working: np.ndarray) -> np.ndarray:
@@ -291,10 +301,11 @@ class ModelRefiner:
         return fitted
 
     def prepare(
-        self, gray: np.ndarray, corners_px: np.ndarray, cells: np.ndarray
+        self, gray: np.ndarray, corners_px: np.ndarray, cells: np.ndarray, drawn: bool = True
     ) -> tuple[_Crop, int, np.ndarray] | None:
         """The crop round a marker, template px per cell, and the homography of ``corners_px``; None
-        when the marker is too small or off the image."""
+        when the marker is too small or off the image. ``drawn``: the model is to be drawn on the
+        crop, which then reaches as far as the blur does; otherwise it holds the fitted ring."""
         n = cells.shape[0]
         start = np.asarray(corners_px, np.float64).reshape(4, 2)
         sides = _sides(start)
@@ -310,7 +321,7 @@ class ModelRefiner:
         shrink = max(1, int(cell_px // (MAX_CELL_PX / 2.0))) if cell_px > MAX_CELL_PX else 1
         height, width = gray.shape
         reach = min(self._sigma_px + SIGMA_HEADROOM_PX, MAX_SIGMA_PX)
-        pad = min(math.ceil(3.0 * reach / shrink) + 2, PAD_PX) * shrink
+        pad = (min(math.ceil(3.0 * reach / shrink) + 2, PAD_PX) if drawn else 2) * shrink
         # Sides on the node grid (see _Crop) where the image allows, else whole working pixels.
         whole = math.lcm(NODE_PX, shrink)  # a width of whole nodes and whole working pixels
         (lo_x, lo_y), (hi_x, hi_y) = ring.min(axis=0), ring.max(axis=0)
@@ -325,7 +336,8 @@ class ModelRefiner:
             y1 = y0 + (height - y0) // shrink * shrink
         if (x1 - x0) // shrink < 2 * PAD_PX or (y1 - y0) // shrink < 2 * PAD_PX:
             return None
-        crop = _Crop(self, gray, (x0, y0, x1, y1), shrink, reach)
+        crop = _Crop(self, gray, (x0, y0, x1, y1), shrink, reach, drawn)
+        crop.ring_px = ring
         per_cell = min(max(round(crop.subpixels * side_px / (n * shrink)), 2), 48)
         return crop, per_cell, h
 

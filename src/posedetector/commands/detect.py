@@ -41,7 +41,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         choices=list(REFINEMENTS),
         default="edges",
         help="corner refinement: edges (ours, the default), model (ours: the decoded marker fitted to its "
-        "pixels, half the scatter of edges or less for 2-5 ms per marker) or one of OpenCV's",
+        "pixels, half the scatter of edges or less for 1-2 ms more per marker) or one of OpenCV's",
     )
     p.add_argument(
         "--object",

@@ -56,7 +56,7 @@ HELP = """\
   each marker is searched near where it was, the whole frame twice a second.
 - `m` switches the corners between the **edge fit** (the default: fast) and the **model fit**
   (the whole decoded marker fitted to its pixels: half the scatter or less, most of all for small or
-  far markers, for 2-5 ms more per marker on a desktop core). The panel on the right says which is on.
+  far markers, for 1-2 ms more per marker on a desktop core). The panel on the right says which is on.
 - `p` pauses the picture and the table (recording goes on).
 
 It needs a calibrated camera. Without one it says so and offers the synthetic camera, a calibration
@@ -398,7 +398,8 @@ class DetectScreen(CalibrationChoices, LiveScreen):
             # Read by the worker once per frame: the next frame uses it.
             self.processor.pipeline.detector.refine = self.refine
         self.hint(
-            "Model fit: the whole marker fitted to its pixels, half the scatter or less, 2-5 ms per marker."
+            "Model fit: the whole marker fitted to its pixels: half the scatter or less, "
+            "1-2 ms more per marker."
             if self.refine == "model"
             else "Edge fit: the fast default."
         )
