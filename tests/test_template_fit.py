@@ -37,7 +37,7 @@ def _opencv_start(image: np.ndarray, camera: CameraModel) -> np.ndarray:
 
 @pytest.mark.parametrize(
     ("size", "tilt_deg", "distance_mm", "blur_px"),
-    [((640, 480), 20.0, 600.0, 0.9), ((640, 480), 55.0, 450.0, 0.9), ((1280, 720), 35.0, 350.0, 1.5)],
+    [((640, 480), 20.0, 600.0, 0.9), ((640, 480), 55.0, 450.0, 0.9), ((1280, 720), 35.0, 600.0, 1.5)],
 )
 def test_noise_free_markers_land_on_the_truth(
     size: tuple[int, int], tilt_deg: float, distance_mm: float, blur_px: float
@@ -166,3 +166,36 @@ def test_switching_the_refinement_switches_opencvs_under_it() -> None:
     assert method() == cv2.aruco.CORNER_REFINE_NONE
     with pytest.raises(ValueError, match="unknown refinement"):
         detector.refine = "sharpest"  # type: ignore[assignment]
+
+
+def test_a_blur_far_from_the_last_is_drawn_again() -> None:
+    # A fresh refiner draws its template at σ 0.8 px; on a marker blurred by 2 px the fit's
+    # first-order change with σ is not enough, so it draws the template again at the blur it
+    # found, and ends where a refiner that started at 2 px does.
+    camera = default_camera(1280, 720)
+    rvec = matrix_to_rvec(rot_x(25.0) @ FACING_CAMERA)
+    tvec = np.array([-15.0, 10.0, 700.0])
+    image = _render(camera, rvec, tvec, Effects(2.0, 0.0, 0.0, 0.0, False))
+    cells = dictionaries.marker_cells("DICT_6X6_250", 7)
+    start = _opencv_start(image, camera)
+    fresh, primed = TemplateRefiner(camera), TemplateRefiner(camera)
+    primed._sigma_px = 2.0
+    first, second = fresh.refine(image, start, cells), primed.refine(image, start, cells)
+    assert first is not None and second is not None
+    assert fresh._sigma_px == pytest.approx(primed._sigma_px, abs=0.02)
+    assert np.abs(first[0] - second[0]).max() < 0.01  # the steps stop within about 0.003 px
+
+
+def test_large_sharp_markers_are_left_to_the_model_fit() -> None:
+    # Cells of 29 px (1080p, 300 mm) under a webcam's blur: a template fine enough for that blur
+    # would cost more than the model fit, so the template fit declines and the model refinement's
+    # corners are the model fit's (from the edge fit's), a few thousandths of a pixel from the truth.
+    camera = default_camera(1920, 1080)
+    rvec = matrix_to_rvec(rot_x(10.0) @ FACING_CAMERA)
+    tvec = np.array([-50.0, 10.0, 300.0])
+    image = _render(camera, rvec, tvec, Effects(0.9, 0.0, 0.0, 0.0, False))
+    truth = camera.project(marker_object_points(50.0), rvec, tvec)
+    cells = dictionaries.marker_cells("DICT_6X6_250", 7)
+    assert TemplateRefiner(camera).refine(image, _opencv_start(image, camera), cells) is None
+    (found,) = MarkerDetector("DICT_6X6_250", "model").detect(image, camera)
+    assert np.linalg.norm(found.corners_px - truth, axis=1).max() < 0.02

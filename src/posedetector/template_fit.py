@@ -33,12 +33,22 @@ from posedetector.model_fit import MARGIN_CELLS, ModelRefiner
 
 MAX_ITERATIONS = 6
 STOP_PX = 0.05
-"""Converged: the last step moved no corner this far. Each step leaves about a twentieth of the
-error before it, so the corners are then within about 0.003 px of where more steps would take
-them, a sixth of their scatter on webcam frames at 480p."""
+STOP_SIGMAS = 2.0
+"""Converged: the last step moved no corner more than STOP_SIGMAS of the corners' standard error
+(and never more than STOP_PX). Each step leaves about a twentieth of the error before it, so the
+corners are then within about a tenth of their scatter of where more steps would take them.
+Not below STOP_FLOOR_PX: the look-up's fixed-point positions (1/32 of a template sample) leave
+steps of about that size on noise-free pictures."""
+STOP_FLOOR_PX = 0.003
 SAMPLES_PER_PX = 1.5
-"""Template samples per image px along the marker's most foreshortened direction (at least 4 and at
-most 12 per cell): fine enough for the look-up's linear interpolation of a blurred edge."""
+BLUR_SAMPLES = 1.3
+"""Template samples per image px along the marker's least foreshortened direction: 1.5, and
+enough for the blur (with the pixel's area) to span BLUR_SAMPLES of them, so that the look-up's
+linear interpolation of a blurred edge stays accurate. On a large sharp marker (cells of 29 px
+fitted on a 4x shrunk crop, at 1080p) 12 per cell gave 5x the model fit's scatter."""
+MAX_PER_CELL = 16
+"""Finer templates cost more than the model fit: such markers (cells over about 9 px under a
+webcam's blur) are left to it."""
 FLAT_SAMPLE = 4
 """One in this many pixels where the template is flat is fitted, for the grey levels."""
 BUSY = 0.004
@@ -46,6 +56,10 @@ BUSY = 0.004
 MAX_MOVE_PX = 2.5
 """OpenCV's corners are within about 1.7 px of the truth on webcam frames (half a pixel inwards
 and jitter): a fit that moves a corner further has met something else (an occluder, clutter)."""
+REDRAW_SIGMA_PX = 0.2
+"""A fit whose blur ends this far from the one its template was drawn with is done again (up to
+MAX_REDRAWS times: from the first frame's 0.8 px to a blur of 2 px takes two)."""
+MAX_REDRAWS = 3
 MAX_PIXELS = 6000
 """Most pixels fitted (large markers: evenly thinned)."""
 BEYOND_SHARE = 0.01
@@ -103,7 +117,7 @@ class TemplateRefiner:
             return None
 
     def _fit(
-        self, gray: np.ndarray, start: np.ndarray, cells: np.ndarray
+        self, gray: np.ndarray, start: np.ndarray, cells: np.ndarray, redrawn: int = 0
     ) -> tuple[np.ndarray, np.ndarray] | None:
         n = cells.shape[0]
         prepared = self.nodes.prepare(gray, start, cells, drawn=False)
@@ -124,15 +138,20 @@ class TemplateRefiner:
         co, si = math.cos(angle), math.sin(angle)
         lam0 = co * co * mm[0, 0] + 2.0 * co * si * mm[0, 1] + si * si * mm[1, 1]  # cells² per px², along e0
         lam1 = mm[0, 0] + mm[1, 1] - lam0
-        per_cell = int(min(max(round(SAMPLES_PER_PX / math.sqrt(min(lam0, lam1))), 4), 12))
-        step = 1.0 / per_cell  # cells per template sample
         sigma = self._sigma_px
         var = (sigma / shrink) ** 2 + 1.0 / 12.0  # working px²: the blur and the pixel's area
-        # The template's grid (turned by `angle`) covers the fitted ring, what blurs into it, and
-        # the fit's moves.
+        # Samples per px along the grid's least foreshortened direction: enough for the blur to
+        # span BLUR_SAMPLES of them, where it is narrow (large, sharp markers) more than 1.5.
+        per_px = max(SAMPLES_PER_PX, BLUR_SAMPLES / math.sqrt(var))
+        per_cell = max(math.ceil(per_px / math.sqrt(min(lam0, lam1))), 4)
+        if per_cell > MAX_PER_CELL:
+            return None  # a template that fine costs more than the model fit: let it do this one
+        step = 1.0 / per_cell  # cells per template sample
+        # The template's grid (turned by `angle`) covers the fitted ring and what blurs into it;
+        # beyond that the background is flat, as the look-up's repeated border is.
         reach = 3.0 * math.sqrt(max(lam0, lam1) * ((min(sigma + 0.3, 2.5) / shrink) ** 2 + 1.0 / 12.0))
         k_fit = math.ceil((c + MARGIN_CELLS) * (abs(co) + abs(si)) / step)
-        k = k_fit + math.ceil(reach / step) + 1  # beyond: flat, as the look-up's border repeats
+        k = k_fit + math.ceil(reach / step) + 1
         size = 2 * k + 1
         r00, r01, r10, r11 = co * step, -si * step, si * step, co * step
         grid_of_sample = np.array(
@@ -301,7 +320,14 @@ class TemplateRefiner:
             if not math.isfinite(moved):
                 return None
             if steps >= 2 and moved < STOP_PX:
-                break
+                # The corners' standard error from this step's normal equations (px, the largest).
+                cov_p = cv2.invert(scaled, flags=cv2.DECOMP_CHOLESKY)[1][6:14, 6:14]
+                cov_p *= noise**2 / np.outer(norm[6:14], norm[6:14])
+                corner_sd = (
+                    math.sqrt(float(((corner_moves @ cov_p) * corner_moves).sum(axis=1).max())) * px_per_s
+                )
+                if moved < max(STOP_SIGMAS * corner_sd, STOP_FLOOR_PX):
+                    break
         else:
             return None  # no convergence
         assert levels is not None
@@ -319,6 +345,10 @@ class TemplateRefiner:
         if float(np.partition(edge_res, len(edge_res) // 2)[len(edge_res) // 2]) > MISMATCH * contrast_c:
             return None
         self._sigma_px = sigma
+        if abs(d_sigma) > REDRAW_SIGMA_PX and redrawn < MAX_REDRAWS:
+            # The template was drawn for another blur (the last marker's): its change with σ is
+            # only a first-order correction, so draw it again at the blur just found.
+            return self._fit(gray, start, cells, redrawn + 1)
         cov_p = cv2.invert(scaled, flags=cv2.DECOMP_CHOLESKY)[1][6:14, 6:14] / np.outer(
             norm[6:14], norm[6:14]
         )
