@@ -155,14 +155,19 @@ def test_model_refinement_tries_the_template_fit_first() -> None:
 
 
 def test_switching_the_refinement_switches_opencvs_under_it() -> None:
-    # The TUI's `m` switches the refinement between frames: the template fit starts from OpenCV's
-    # contour lines, the edge fit from OpenCV's raw corners.
+    # The TUI's `m` switches the refinement between frames (from its own thread): the template fit
+    # starts from OpenCV's contour lines, the edge fit from OpenCV's raw corners, and OpenCV's
+    # detector changes at the next search, in the thread that searches.
     detector = MarkerDetector("DICT_6X6_250", "edges")
+    blank = np.full((48, 64), 200, np.uint8)
     method = lambda: detector._detector.getDetectorParameters().cornerRefinementMethod  # noqa: E731
     assert method() == cv2.aruco.CORNER_REFINE_NONE
     detector.refine = "model"
+    assert method() == cv2.aruco.CORNER_REFINE_NONE  # not yet
+    detector.detect(blank)
     assert method() == cv2.aruco.CORNER_REFINE_CONTOUR
     detector.refine = "edges"
+    detector.detect(blank)
     assert method() == cv2.aruco.CORNER_REFINE_NONE
     with pytest.raises(ValueError, match="unknown refinement"):
         detector.refine = "sharpest"  # type: ignore[assignment]

@@ -90,6 +90,7 @@ class MarkerDetector:
         self._detector = cv2.aruco.ArucoDetector(
             dictionaries.get_dictionary(self.dictionary), params or detector_parameters(refine)
         )
+        self._opencv_method = self._detector.getDetectorParameters().cornerRefinementMethod
 
     @property
     def refine(self) -> Refinement:
@@ -100,11 +101,7 @@ class MarkerDetector:
     def refine(self, refine: Refinement) -> None:
         if refine not in REFINEMENTS:
             raise ValueError(f"unknown refinement {refine!r}")
-        if opencv_refinement(refine) != opencv_refinement(self._refine_name):
-            params = self._detector.getDetectorParameters()
-            params.cornerRefinementMethod = opencv_refinement(refine)
-            self._detector.setDetectorParameters(params)
-        self._refine_name = refine
+        self._refine_name = refine  # OpenCV's under it changes at the next search (see _find)
 
     def detect(self, image: np.ndarray, camera: CameraModel | None = None) -> list[Detection]:
         """Every marker in the frame."""
@@ -113,6 +110,14 @@ class MarkerDetector:
 
     def _find(self, gray: np.ndarray, origin: tuple[int, int] = (0, 0)) -> list[tuple[int, np.ndarray]]:
         """OpenCV's detection: (id, corners (4, 2) px) in the coordinates of the image ``gray`` came from."""
+        # The refinement may have been switched from another thread (the TUI's); OpenCV's detector
+        # is only touched here, in the thread that detects.
+        method = opencv_refinement(self._refine_name)
+        if method != self._opencv_method:
+            params = self._detector.getDetectorParameters()
+            params.cornerRefinementMethod = method
+            self._detector.setDetectorParameters(params)
+            self._opencv_method = method
         corners, ids, _rejected = self._detector.detectMarkers(gray)
         if ids is None:
             return []

@@ -33,10 +33,10 @@ from posedetector.model_fit import MARGIN_CELLS, ModelRefiner
 
 MAX_ITERATIONS = 6
 STOP_PX = 0.05
-STOP_SIGMAS = 2.0
+STOP_SIGMAS = 3.0
 """Converged: the last step moved no corner more than STOP_SIGMAS of the corners' standard error
 (and never more than STOP_PX). Each step leaves about a twentieth of the error before it, so the
-corners are then within about a tenth of their scatter of where more steps would take them.
+corners are then within about a sixth of their scatter of where more steps would take them.
 Not below STOP_FLOOR_PX: the look-up's fixed-point positions (1/32 of a template sample) leave
 steps of about that size on noise-free pictures."""
 STOP_FLOOR_PX = 0.003
