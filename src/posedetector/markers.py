@@ -132,13 +132,14 @@ class MarkerDetector:
     ) -> list[Detection]:
         pts = [c for _, c in found]
         covs: list[np.ndarray | None] = [None] * len(pts)
-        if self.refine in ("edges", "model"):
+        refine = self.refine  # once: the TUI may switch it from its own thread
+        if refine in ("edges", "model"):
             if self._refiner is None or self._refiner.camera is not camera:
                 self._refiner = EdgeRefiner(camera)
                 self._model = ModelRefiner(camera)
                 self._template = TemplateRefiner(camera, self._model)
             todo = list(range(len(pts)))
-            if self.refine == "model":
+            if refine == "model":
                 # OpenCV's edges run through the border's outermost dark pixels: start half a
                 # pixel out. Where the template fit gives up, the edge fit and the model fit follow.
                 todo = []
@@ -155,7 +156,7 @@ class MarkerDetector:
                 ):
                     if r is not None:
                         pts[k], covs[k] = r
-            if self.refine == "model":
+            if refine == "model":
                 for k in todo:
                     sigma = corner_sigma_px(covs[k])  # the edge fit's: how far the model may disagree
                     cells = dictionaries.marker_cells(self.dictionary, found[k][0])

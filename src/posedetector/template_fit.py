@@ -251,8 +251,7 @@ class TemplateRefiner:
         d_sigma = share = 0.0
         noise = 0.0
         steps = 0
-        scaled = np.eye(16)
-        norm = np.ones(16)
+        cov_p = np.zeros((8, 8))  # set where the fit stops
         residual = obs
         mix = np.eye(3, table.shape[2], dtype=np.float32)
         for steps in range(1, MAX_ITERATIONS + 1):
@@ -320,7 +319,8 @@ class TemplateRefiner:
             if not math.isfinite(moved):
                 return None
             if steps >= 2 and moved < STOP_PX:
-                # The corners' standard error from this step's normal equations (px, the largest).
+                # The corners' standard error from this step's normal equations (px, the largest);
+                # cov_p (the step's 8 parameters') is also what the corners' covariance comes from.
                 cov_p = cv2.invert(scaled, flags=cv2.DECOMP_CHOLESKY)[1][6:14, 6:14]
                 cov_p *= noise**2 / np.outer(norm[6:14], norm[6:14])
                 corner_sd = (
@@ -349,10 +349,7 @@ class TemplateRefiner:
             # The template was drawn for another blur (the last marker's): its change with σ is
             # only a first-order correction, so draw it again at the blur just found.
             return self._fit(gray, start, cells, redrawn + 1)
-        cov_p = cv2.invert(scaled, flags=cv2.DECOMP_CHOLESKY)[1][6:14, 6:14] / np.outer(
-            norm[6:14], norm[6:14]
-        )
-        cov_p *= noise**2
+        # cov_p: the step's parameters' covariance from the last step's normal equations (above).
         # Corner k is H_s(W⁻¹(s_k)): moves by -(∂x/∂s)(∂W/∂p) δp.
         a1, a2 = corners_s[:, 0], corners_s[:, 1]
         dw = corner_moves.reshape(4, 2, 8)
