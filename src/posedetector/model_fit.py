@@ -61,8 +61,8 @@ PAD_PX = 8
 """Most crop beyond the fitted pixels, working px: the reach of the largest blur (3 σ) and the
 derivative filters."""
 SIGMA_HEADROOM_PX = 0.3
-"""The crop reaches as far as a blur this much wider than the last fit's (under 8 px): drawing
-fewer pixels. A fit whose blur would grow further is drawn again on a wider crop."""
+"""The crop reaches as far as a blur this much wider than the last fit's (and at most PAD_PX):
+fewer pixels to draw. A fit whose blur would grow further is drawn again on a wider crop."""
 NODE_PX = 4
 """Spacing of the points undistorted exactly; between them, linear (under 2e-3 px for webcam lenses)."""
 MAX_CELL_PX = 12.0
