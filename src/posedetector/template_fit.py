@@ -22,14 +22,13 @@ near the camera.
 
 from __future__ import annotations
 
-import functools
 import math
 
 import cv2
 import numpy as np
 
 from posedetector.camera_model import CameraModel
-from posedetector.model_fit import MARGIN_CELLS, ModelRefiner
+from posedetector.model_fit import MARGIN_CELLS, ModelRefiner, template
 
 MAX_ITERATIONS = 6
 STOP_PX = 0.05
@@ -68,18 +67,6 @@ MISMATCH = 0.03
 """A fit whose median residual on the marker's edges is over this share of its contrast has met a
 picture the model does not describe (a sharpened or compressed photo): not used. On rendered
 webcam frames (noise 1.5 % of full scale) it is 0.02."""
-
-
-@functools.lru_cache(maxsize=64)
-def _pattern(cells: bytes, n: int, per_cell: int) -> np.ndarray:
-    """Two channels over cells [-2, n+2)², ``per_cell`` px per cell: the pattern in a white one-cell
-    quiet zone (0 beyond it), and what lies beyond (1 there)."""
-    grid = np.zeros((n + 4, n + 4, 2), np.float32)
-    grid[..., 1] = 1.0
-    grid[1:-1, 1:-1] = (1.0, 0.0)
-    grid[2:-2, 2:-2, 0] = np.frombuffer(cells, np.float32).reshape(n, n)
-    size = (n + 4) * per_cell
-    return cv2.resize(grid, (size, size), interpolation=cv2.INTER_NEAREST)
 
 
 def _warp(p: np.ndarray) -> np.ndarray:
@@ -160,7 +147,7 @@ class TemplateRefiner:
         to_pattern = np.array(
             [[per_cell, 0.0, 2 * per_cell - 0.5], [0.0, per_cell, 2 * per_cell - 0.5], [0.0, 0.0, 1.0]]
         )
-        pattern = _pattern(np.ascontiguousarray(cells, np.float32).tobytes(), n, per_cell)
+        pattern = template(cells, per_cell, beyond=True)  # the model fit's, two channels
         both = cv2.warpAffine(
             pattern,
             (to_pattern @ grid_of_sample)[:2],
