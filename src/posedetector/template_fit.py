@@ -29,6 +29,7 @@ import numpy as np
 
 from posedetector.camera_model import CameraModel
 from posedetector.model_fit import MARGIN_CELLS, ModelRefiner, template
+from posedetector.refine import _median_rows
 
 MAX_ITERATIONS = 6
 STOP_PX = 0.05
@@ -88,9 +89,6 @@ class TemplateRefiner:
         self.steps = 0
         """Steps of the last fit (for benchmarks and tests)."""
 
-    def _distort(self, plane: np.ndarray) -> np.ndarray:
-        return plane if self.camera is None else self.camera.distort_normalized(plane)
-
     def refine(
         self, gray: np.ndarray, corners_px: np.ndarray, cells: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray] | None:
@@ -116,7 +114,7 @@ class TemplateRefiner:
         c = n / 2.0
         e = 1e-6 if self.camera is not None else 1e-3
         pts = cv2.perspectiveTransform(np.array([[[c, c], [c + 0.01, c], [c, c + 0.01]]]), h)[0]
-        q = self._distort(np.concatenate([pts, pts[:1] + [e, 0.0], pts[:1] + [0.0, e]])) / shrink
+        q = self.nodes.to_pixels(np.concatenate([pts, pts[:1] + [e, 0.0], pts[:1] + [0.0, e]])) / shrink
         jac = (q[1:3] - q[0]).T / 0.01  # working px per cell: columns along u and v
         dist_jac = np.stack([q[3] - q[0], q[4] - q[0]]) / e  # working px per plane unit, as rows
         a_c = np.linalg.inv(jac)  # cells per working px
@@ -191,14 +189,8 @@ class TemplateRefiner:
         cv2.fillConvexPoly(mask, np.round(ring_px * 16).astype(np.int32), 1, cv2.LINE_8, 4)
         idx = np.flatnonzero(mask)
         plane = crop.plane.reshape(-1, 2)[idx][:, None, :]
-        s_of_grid = np.array(
-            [
-                [k_fit * co * step, -k_fit * si * step, c],
-                [k_fit * si * step, k_fit * co * step, c],
-                [0, 0, 1.0],
-            ]
-        )
         s_to_sample = np.array([[k_fit, 0.0, k], [0.0, k_fit, k], [0.0, 0.0, 1.0]])
+        s_of_grid = grid_of_sample @ s_to_sample  # the step's coordinates s → cells
         h_s = h @ s_of_grid  # s → plane
         s_of_plane = np.linalg.inv(h_s)
         look = cv2.remap(
@@ -289,7 +281,7 @@ class TemplateRefiner:
             s32 = sol.astype(np.float32)
             residual = obs - s32 @ rows
             used = np.abs(residual if weight is None else residual[weight > 0])
-            noise = 1.4826 * float(np.partition(used, len(used) // 2)[len(used) // 2]) + 1e-6
+            noise = 1.4826 * float(_median_rows(used)) + 1e-6
             # Robust weights: Huber at 2 robust σ; far outliers (an occluder, a reflection) dropped.
             z = np.abs(residual)
             z *= np.float32(0.5 / noise)
@@ -322,14 +314,12 @@ class TemplateRefiner:
         self.steps = steps
         sigma = min(max(sigma + d_sigma, 0.3), 2.5)
         plane_corners = cv2.perspectiveTransform(corners_s[:, None, :], h_s)[:, 0]
-        corners = self._distort(plane_corners)
+        corners = self.nodes.to_pixels(plane_corners)
         if not np.isfinite(corners).all() or np.abs(corners - start).max() > MAX_MOVE_PX:
             return None
         # The model describes the picture: on the marker's edges its residual is about the noise.
         # A sharpened or compressed photo leaves halos of a tenth of the contrast there.
-        edge_res = np.abs(residual[busy])
-        contrast_c = float(levels[5])  # at the marker's centre
-        if float(np.partition(edge_res, len(edge_res) // 2)[len(edge_res) // 2]) > MISMATCH * contrast_c:
+        if float(_median_rows(np.abs(residual[busy]))) > MISMATCH * float(levels[5]):  # levels[5]: contrast
             return None
         self._sigma_px = sigma
         if abs(d_sigma) > REDRAW_SIGMA_PX and redrawn < MAX_REDRAWS:
@@ -338,7 +328,6 @@ class TemplateRefiner:
             return self._fit(gray, start, cells, redrawn + 1)
         # cov_p: the step's parameters' covariance from the last step's normal equations (above).
         # Corner k is H_s(W⁻¹(s_k)): moves by -(∂x/∂s)(∂W/∂p) δp.
-        a1, a2 = corners_s[:, 0], corners_s[:, 1]
         dw = corner_moves.reshape(4, 2, 8)
         den = h_s[2, 0] * a1 + h_s[2, 1] * a2 + h_s[2, 2]
         dplane_ds = (h_s[:2, :2][None] - plane_corners[:, :, None] * h_s[2, :2][None, None, :]) / den[
