@@ -20,12 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
-from posedetector.follow import FollowLoop
+from posedetector.io.settings import TagSettings
 from posedetector.pantilt import ControllerConfig, FollowController, make_driver
-from posedetector.pantilt.pty_sim import PtySimulator
-from posedetector.pantilt.sim import SimClock, SimLine, SimMaestro
+from posedetector.pantilt.follow_loop import FollowLoop
+from posedetector.pantilt.sim.device import SimClock, SimLine, SimMaestro
+from posedetector.pantilt.sim.pty import PtySimulator
 from posedetector.pipeline import PosePipeline
-from posedetector.settings import TagSettings
 from posedetector.sim.pantilt_scene import PanTiltCameraSource, PanTiltScene
 
 FIRMWARE = Path(__file__).resolve().parents[1] / "firmware"

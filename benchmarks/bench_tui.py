@@ -39,8 +39,8 @@ CSI = re.compile(rb"\x1b\[[0-9;?<>=]*[ -/]*[@-~]|\x1b[()][0-9A-Za-z]|\x1b[=>]")
 
 def run_app(source_kind: str, result_path: Path, settings_dir: Path) -> None:
     """In the pseudo-terminal: the real app on the Detect screen, reporting what its preview drew."""
-    from posedetector.config import LoadedSettings, Settings, SettingsStore
-    from posedetector.settings import CameraSettings
+    from posedetector.io.settings import CameraSettings
+    from posedetector.io.settings_file import LoadedSettings, Settings, SettingsStore
     from posedetector.sources import make_source
     from posedetector.sources.base import Frame, FrameSource, SourceInfo
     from posedetector.tui.app import PoseDetectorApp, paced_source

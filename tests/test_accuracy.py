@@ -1,7 +1,7 @@
 """Accuracy on rendered webcam-like frames against ground truth, beside OpenCV in the same run.
 
 The frames: 50 mm markers 250-1000 mm away, tilted up to 60°, blur, noise, uneven light, half of
-them on a cluttered background (``posedetector.evaluation``, the same as ``posedetector bench``).
+them on a cluttered background (``posedetector.evaluation.truth``, the same as ``posedetector bench``).
 """
 
 from __future__ import annotations
@@ -11,18 +11,24 @@ import warnings
 import numpy as np
 import pytest
 
-from posedetector.bench import pipeline_method
-from posedetector.evaluation import AccuracyStats, accuracy_frames, clutter_frames, evaluate, plain_opencv
+from posedetector.evaluation.bench import pipeline_method
+from posedetector.evaluation.truth import (
+    AccuracyStats,
+    accuracy_frames,
+    clutter_frames,
+    evaluate,
+    plain_opencv,
+)
+from posedetector.geometry.transforms import matrix_to_rvec, rot_x, rot_y
+from posedetector.io.settings import TagSettings
+from posedetector.markers.refine.edges import EdgeRefiner, _level_planes
 from posedetector.pipeline import PosePipeline
-from posedetector.pose import marker_object_points
-from posedetector.refine import EdgeRefiner, _level_planes
-from posedetector.settings import TagSettings
+from posedetector.pose.single import marker_object_points
 from posedetector.sim.effects import Effects, apply_camera, to_uint8
 from posedetector.sim.renderer import Placement, Renderer
 from posedetector.sim.scene import FACING_CAMERA, default_camera
 from posedetector.sim.targets import MarkerTarget
 from posedetector.sources.base import Frame
-from posedetector.transforms import matrix_to_rvec, rot_x, rot_y
 
 
 @pytest.fixture(scope="module")

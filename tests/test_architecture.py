@@ -16,7 +16,7 @@ def core_modules() -> list[str]:
 
 def test_core_modules_do_not_import_textual() -> None:
     mods = core_modules()
-    assert "posedetector.pose" in mods and "posedetector.sim.renderer" in mods
+    assert "posedetector.pose.single" in mods and "posedetector.sim.renderer" in mods
     code = (
         "import sys\n"
         + "".join(f"import {m}\n" for m in mods)

@@ -7,7 +7,7 @@ import sys
 
 import numpy as np
 
-from posedetector.bench import paired_ms
+from posedetector.evaluation.bench import paired_ms
 
 
 def test_paired_timing_alternates_on_each_frame() -> None:

@@ -30,14 +30,14 @@ from posedetector.calibration import (
 from posedetector.calibration import coverage as cov
 from posedetector.calibration.capture import BLURRED, KEPT, SIMILAR
 from posedetector.calibration.patterns import to_gray
-from posedetector.camera_model import CameraModel
 from posedetector.errors import InputError
-from posedetector.settings import CameraSettings
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.geometry.transforms import rvec_to_matrix
+from posedetector.io.settings import CameraSettings
 from posedetector.sim.boards import WavingBoard
 from posedetector.sim.effects import Effects
 from posedetector.sim.scene import default_camera
 from posedetector.sources.synthetic_board import SyntheticBoardSource
-from posedetector.transforms import rvec_to_matrix
 
 CAMERA = default_camera(1280, 720)  # fx = fy = 915 px, mild barrel distortion with k3
 CHESS = PatternSpec("chessboard", 9, 6, 25.0)

@@ -9,8 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
-from posedetector.calibration_io import load_calibration
 from posedetector.cli import main
+from posedetector.io.calibration_files import load_calibration
 from posedetector.sim.boards import WavingBoard
 from posedetector.sim.scene import default_camera
 from posedetector.sim.targets import ChessboardTarget

@@ -11,7 +11,9 @@ import cv2
 import numpy as np
 import pytest
 
-from posedetector.calibration_io import (
+from posedetector.errors import CalibrationFileError
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.io.calibration_files import (
     NPY_DIST_FILE,
     NPY_MATRIX_FILE,
     NPY_PAIR,
@@ -24,8 +26,6 @@ from posedetector.calibration_io import (
     save_calibration,
     save_npy_pair,
 )
-from posedetector.camera_model import CameraModel
-from posedetector.errors import CalibrationFileError
 
 # Awkward numbers on purpose: 17 significant digits, tiny and large exponents.
 K = np.array(

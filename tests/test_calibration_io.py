@@ -8,7 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
-from posedetector.calibration_io import (
+from posedetector.errors import CalibrationFileError
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.io.calibration_files import (
     NPY_PAIR,
     OPENCV_JSON,
     OPENCV_XML,
@@ -17,8 +19,6 @@ from posedetector.calibration_io import (
     calibration_to_summary,
     load_calibration,
 )
-from posedetector.camera_model import CameraModel
-from posedetector.errors import CalibrationFileError
 
 # What ROS camera_calibration (calibrator.py lryaml, "%8f" numbers) writes for the monocular tutorial's
 # result (image_pipeline camera_calibration/doc/tutorial_mono.rst: K, D, R, P, 640x480, narrow_stereo/left).

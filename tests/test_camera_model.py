@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from posedetector.camera_model import CameraModel
+from posedetector.geometry.camera_model import CameraModel
 
 
 @pytest.mark.parametrize(

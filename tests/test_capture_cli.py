@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from posedetector.calibration import compare_models
-from posedetector.calibration_io import load_calibration
 from posedetector.cli import main
-from posedetector.settings import CameraSettings
+from posedetector.io.calibration_files import load_calibration
+from posedetector.io.settings import CameraSettings
 from posedetector.sim.boards import BoardTruth, WavingBoard
 from posedetector.sim.scene import default_camera
 from posedetector.sim.targets import ChessboardTarget

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from posedetector.cli import main
-from posedetector.settings import CameraSettings
+from posedetector.geometry.transforms import rotation_angle_deg, rvec_to_matrix
+from posedetector.io.settings import CameraSettings
 from posedetector.sources.synthetic import SyntheticSource
-from posedetector.transforms import rotation_angle_deg, rvec_to_matrix
 
 MARKER_KEYS = {
     "id",

@@ -5,15 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from posedetector.filters import OneEuro, PoseFilter
+from posedetector.geometry.transforms import matrix_to_rvec, rot_x, rot_z, rotation_angle_deg, rvec_to_matrix
+from posedetector.io.settings import TagSettings
 from posedetector.pipeline import PosePipeline
-from posedetector.settings import TagSettings
+from posedetector.pose.filters import OneEuro, PoseFilter
 from posedetector.sim.effects import Effects, apply_camera, to_uint8
 from posedetector.sim.renderer import Placement, Renderer
 from posedetector.sim.scene import FACING_CAMERA, default_camera
 from posedetector.sim.targets import MarkerTarget
 from posedetector.sources.base import Frame
-from posedetector.transforms import matrix_to_rvec, rot_x, rot_z, rotation_angle_deg, rvec_to_matrix
 
 CAM = default_camera(1280, 720)
 EFFECTS = Effects(0.9, 0.015, 0.012, 0.0, False)

@@ -17,8 +17,8 @@ import pytest
 
 from posedetector.cli import main
 from posedetector.pantilt import maestro as mp
-from posedetector.pantilt.pty_sim import PtySimulator
-from posedetector.pantilt.sim import Faults, SimLine, SimMaestro
+from posedetector.pantilt.sim.device import Faults, SimLine, SimMaestro
+from posedetector.pantilt.sim.pty import PtySimulator
 
 DETECT_KEYS = {"frame", "timestamp_s", "markers"}
 FOLLOW_KEYS = {"pantilt", "bearing_error_deg", "distance_error_mm", "follow_id"}

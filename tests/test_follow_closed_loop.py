@@ -9,13 +9,13 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from posedetector.follow import FollowLoop, FollowStep
+from posedetector.io.settings import TagSettings
 from posedetector.pantilt import AxisCalibration, ControllerConfig, FollowController, FollowState, make_driver
 from posedetector.pantilt.controller import Observation
+from posedetector.pantilt.follow_loop import FollowLoop, FollowStep
 from posedetector.pantilt.kinematics import bearing_deg
-from posedetector.pantilt.sim import SimClock
+from posedetector.pantilt.sim.device import SimClock
 from posedetector.pipeline import PosePipeline
-from posedetector.settings import TagSettings
 from posedetector.sim.pantilt_scene import (
     BearingPath,
     GeometricPipeline,

@@ -1,4 +1,4 @@
-"""The ``model`` refinement: the decoded marker fitted to its pixels (``posedetector.model_fit``)."""
+"""The ``model`` refinement: the decoded marker fitted to its pixels (``markers.refine.model``)."""
 
 from __future__ import annotations
 
@@ -8,19 +8,19 @@ import cv2
 import numpy as np
 import pytest
 
-from posedetector import dictionaries
-from posedetector.bench import pipeline_method
-from posedetector.evaluation import accuracy_frames, evaluate
-from posedetector.markers import MarkerDetector
-from posedetector.model_fit import MARGIN_CELLS, ModelRefiner, _Crop, _homography, render, template
+from posedetector.evaluation.bench import pipeline_method
+from posedetector.evaluation.truth import accuracy_frames, evaluate
+from posedetector.geometry.transforms import matrix_to_rvec, rot_x, rvec_to_matrix
+from posedetector.io.settings import TagSettings
+from posedetector.markers import dictionaries
+from posedetector.markers.detector import MarkerDetector
+from posedetector.markers.refine.model import MARGIN_CELLS, ModelRefiner, _Crop, _homography, render, template
 from posedetector.pipeline import PosePipeline
-from posedetector.pose import marker_object_points
-from posedetector.settings import TagSettings
+from posedetector.pose.single import marker_object_points
 from posedetector.sim.effects import Effects, apply_camera, to_uint8
 from posedetector.sim.renderer import Placement, Renderer
 from posedetector.sim.scene import FACING_CAMERA, default_camera
 from posedetector.sim.targets import MarkerTarget
-from posedetector.transforms import matrix_to_rvec, rot_x, rvec_to_matrix
 
 
 @pytest.mark.parametrize(

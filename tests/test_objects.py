@@ -11,16 +11,16 @@ import pytest
 
 from posedetector.cli import main
 from posedetector.errors import InputError
-from posedetector.objects import RigidObject, load_object
+from posedetector.geometry.transforms import matrix_to_rvec, rot_x, rot_y, rvec_to_matrix
+from posedetector.io.settings import TagSettings
 from posedetector.pipeline import PosePipeline
-from posedetector.pose import marker_object_points
-from posedetector.settings import TagSettings
+from posedetector.pose.objects import RigidObject, load_object
+from posedetector.pose.single import marker_object_points
 from posedetector.sim.effects import Effects, apply_camera, to_uint8
 from posedetector.sim.renderer import Placement, Renderer
 from posedetector.sim.scene import default_camera
 from posedetector.sim.targets import MarkerTarget
 from posedetector.sources.base import Frame
-from posedetector.transforms import matrix_to_rvec, rot_x, rot_y, rvec_to_matrix
 
 CAM = default_camera(1280, 720)
 GRID = {"name": "board", "type": "grid", "dictionary": "DICT_6X6_250", "size": [3, 2], "marker_mm": 40,

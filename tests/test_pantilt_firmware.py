@@ -16,7 +16,7 @@ import pytest
 
 from posedetector.pantilt import LinePanTilt, MotionLimits
 from posedetector.pantilt.errors import DeviceDisconnectedError
-from posedetector.pantilt.sim import SimLine
+from posedetector.pantilt.sim.device import SimLine
 from test_follow_closed_loop import STILL_15, check_converges, run_loop
 
 FIRMWARE = Path(__file__).resolve().parents[1] / "firmware"

@@ -21,7 +21,7 @@ from posedetector.pantilt.errors import (
     PortNotFoundError,
     ProtocolError,
 )
-from posedetector.pantilt.sim import SimClock
+from posedetector.pantilt.sim.device import SimClock
 
 
 @pytest.mark.parametrize(("us", "data"), [(1500, "70 2e"), (1000, "20 1f"), (2000, "40 3e"), (500, "50 0f")])

@@ -8,8 +8,8 @@ import pytest
 
 from posedetector.pantilt import LinePanTilt, MaestroPanTilt
 from posedetector.pantilt.errors import DeviceDisconnectedError
-from posedetector.pantilt.pty_sim import PtySimulator
-from posedetector.pantilt.sim import SimLine, SimMaestro
+from posedetector.pantilt.sim.device import SimLine, SimMaestro
+from posedetector.pantilt.sim.pty import PtySimulator
 
 
 def test_maestro_on_a_pty() -> None:

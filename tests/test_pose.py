@@ -5,15 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from posedetector.pipeline import PosePipeline
-from posedetector.pose import MarkerPose, marker_object_points
-from posedetector.settings import TagSettings
-from posedetector.sim.effects import Effects, apply_camera, to_uint8
-from posedetector.sim.renderer import Placement, Renderer
-from posedetector.sim.scene import FACING_CAMERA, default_camera
-from posedetector.sim.targets import MarkerTarget
-from posedetector.sources.base import Frame
-from posedetector.transforms import (
+from posedetector.geometry.transforms import (
     euler_zyx_deg,
     euler_zyx_to_matrix,
     matrix_to_rvec,
@@ -23,6 +15,14 @@ from posedetector.transforms import (
     rotation_angle_deg,
     rvec_to_matrix,
 )
+from posedetector.io.settings import TagSettings
+from posedetector.pipeline import PosePipeline
+from posedetector.pose.single import MarkerPose, marker_object_points
+from posedetector.sim.effects import Effects, apply_camera, to_uint8
+from posedetector.sim.renderer import Placement, Renderer
+from posedetector.sim.scene import FACING_CAMERA, default_camera
+from posedetector.sim.targets import MarkerTarget
+from posedetector.sources.base import Frame
 
 CAMERA = default_camera(1280, 720)  # has distortion
 

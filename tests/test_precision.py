@@ -9,15 +9,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from posedetector.bench import SCENARIOS, accuracy_floor, pipeline_method, single_marker
-from posedetector.evaluation import plain_opencv
+from posedetector.evaluation.bench import SCENARIOS, accuracy_floor, pipeline_method, single_marker
+from posedetector.evaluation.cramer_rao import cramer_rao, error_floor, observed_spread, pose_information
+from posedetector.evaluation.truth import plain_opencv
+from posedetector.geometry.transforms import matrix_to_rvec, rot_x, rvec_to_matrix
+from posedetector.io.settings import TagSettings
 from posedetector.pipeline import PosePipeline
-from posedetector.precision import cramer_rao, error_floor, observed_spread, pose_information
-from posedetector.settings import TagSettings
 from posedetector.sim.effects import Effects
 from posedetector.sim.scene import FACING_CAMERA, default_camera
 from posedetector.sim.targets import MarkerTarget
-from posedetector.transforms import matrix_to_rvec, rot_x, rvec_to_matrix
 
 CAMERA = default_camera(640, 480)
 TARGET = MarkerTarget("DICT_6X6_250", 3, 50.0)

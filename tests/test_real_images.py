@@ -11,13 +11,13 @@ import cv2
 import numpy as np
 import pytest
 
-from posedetector import dictionaries
-from posedetector.calibration_io import load_calibration
 from posedetector.cli import main
-from posedetector.markers import MarkerDetector
-from posedetector.model_fit import ModelRefiner
+from posedetector.io.calibration_files import load_calibration
+from posedetector.io.settings import TagSettings
+from posedetector.markers import dictionaries
+from posedetector.markers.detector import MarkerDetector
+from posedetector.markers.refine.model import ModelRefiner
 from posedetector.pipeline import PosePipeline
-from posedetector.settings import TagSettings
 from posedetector.sources.base import Frame
 
 

@@ -6,12 +6,12 @@ import cv2
 import numpy as np
 import pytest
 
-from posedetector.camera_model import CameraModel
-from posedetector.markers import MarkerDetector
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.geometry.transforms import matrix_to_rvec, rot_x, rot_y, rot_z
+from posedetector.markers.detector import MarkerDetector
 from posedetector.sim.effects import to_uint8
 from posedetector.sim.renderer import Placement, Renderer
 from posedetector.sim.targets import CharucoTarget, ChessboardTarget, MarkerTarget
-from posedetector.transforms import matrix_to_rvec, rot_x, rot_y, rot_z
 
 DISTORTED = CameraModel.from_focal(1280, 720, 900, dist=(-0.25, 0.08, 0.001, -0.0005, 0.0))
 

@@ -16,7 +16,7 @@ import pytest
 
 from posedetector import cli
 from posedetector.errors import SourceError
-from posedetector.settings import CameraSettings
+from posedetector.io.settings import CameraSettings
 from posedetector.sources import camera as camera_mod
 from posedetector.sources import discovery, make_source
 from posedetector.sources.camera import CameraSource

@@ -11,9 +11,10 @@ import cv2
 import numpy as np
 import pytest
 
-from posedetector import cli, tags
-from posedetector.dictionaries import all_dictionaries, get_dictionary
+from posedetector import cli
 from posedetector.errors import InputError
+from posedetector.markers.dictionaries import all_dictionaries, get_dictionary
+from posedetector.tags import sheets as tags
 
 SVG_NS = "{http://www.w3.org/2000/svg}"
 PX_PER_MM = 4.0

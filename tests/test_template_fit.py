@@ -1,4 +1,4 @@
-"""The template fit (``posedetector.template_fit``): the ``model`` refinement's first try."""
+"""The template fit (``posedetector.markers.refine.template``): the ``model`` refinement's first try."""
 
 from __future__ import annotations
 
@@ -6,19 +6,19 @@ import cv2
 import numpy as np
 import pytest
 
-from posedetector import dictionaries
-from posedetector.camera_model import CameraModel
-from posedetector.evaluation import accuracy_frames
-from posedetector.markers import MarkerDetector
-from posedetector.model_fit import ModelRefiner
-from posedetector.pose import marker_object_points
-from posedetector.refine import CONTOUR_INSET_PX, _expand
+from posedetector.evaluation.truth import accuracy_frames
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.geometry.transforms import matrix_to_rvec, rot_x, rot_y
+from posedetector.markers import dictionaries
+from posedetector.markers.detector import MarkerDetector
+from posedetector.markers.refine.edges import CONTOUR_INSET_PX, _expand
+from posedetector.markers.refine.model import ModelRefiner
+from posedetector.markers.refine.template import TemplateRefiner
+from posedetector.pose.single import marker_object_points
 from posedetector.sim.effects import Effects, apply_camera, to_uint8
 from posedetector.sim.renderer import Placement, Renderer
 from posedetector.sim.scene import FACING_CAMERA, default_camera
 from posedetector.sim.targets import MarkerTarget
-from posedetector.template_fit import TemplateRefiner
-from posedetector.transforms import matrix_to_rvec, rot_x, rot_y
 
 
 def _render(

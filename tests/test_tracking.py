@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from posedetector.markers import TrackingDetector
+from posedetector.io.settings import CameraSettings, TagSettings
+from posedetector.markers.detector import TrackingDetector
 from posedetector.pipeline import PosePipeline
-from posedetector.settings import CameraSettings, TagSettings
 from posedetector.sources.synthetic import SyntheticSource
 
 

@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 from textual.widgets import Checkbox, ContentSwitcher, DataTable, Input, RadioButton, Select
 
-from posedetector.config import load_settings
+from posedetector.app.recording import CSV_COLUMNS
+from posedetector.geometry.transforms import euler_zyx_deg, rvec_to_matrix
+from posedetector.io.settings_file import load_settings
 from posedetector.sources.discovery import synthetic_camera
-from posedetector.transforms import euler_zyx_deg, rvec_to_matrix
-from posedetector.tui.recording import CSV_COLUMNS
 from posedetector.tui.screens.camera import CameraScreen
 from posedetector.tui.screens.detect import DetectScreen
 from posedetector.tui.screens.home import HomeScreen
@@ -75,7 +75,7 @@ def test_home_says_what_each_item_needs(settings_path: Path) -> None:
 
 
 def test_demo_uses_the_synthetic_camera_without_changing_the_saved_one(settings_path: Path) -> None:
-    from posedetector.settings import CameraSettings
+    from posedetector.io.settings import CameraSettings
 
     async def main() -> None:
         app, _ = make_test_app(

@@ -10,9 +10,9 @@ import pytest
 from textual.widgets import Input, Select, Static
 
 from posedetector.calibration import CaptureSession, PatternSpec, ViewFolder
-from posedetector.calibration_io import load_calibration
-from posedetector.config import Settings, load_settings
-from posedetector.settings import CameraSettings
+from posedetector.io.calibration_files import load_calibration
+from posedetector.io.settings import CameraSettings
+from posedetector.io.settings_file import Settings, load_settings
 from posedetector.sim.scene import default_camera
 from posedetector.sources.synthetic_board import SyntheticBoardSource
 from posedetector.tui.screens.calibrate import CalibrateScreen

@@ -9,7 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from posedetector.config import (
+from posedetector.errors import InputError
+from posedetector.io.settings import CameraSettings, TagSettings
+from posedetector.io.settings_file import (
     BoardSettings,
     GenerateSettings,
     PanTiltSettings,
@@ -22,8 +24,6 @@ from posedetector.config import (
     settings_from_json,
     settings_to_json,
 )
-from posedetector.errors import InputError
-from posedetector.settings import CameraSettings, TagSettings
 
 
 def full_settings() -> Settings:
@@ -163,7 +163,7 @@ def test_calibration_status_reads_date_rms_and_verdict(tmp_path: Path) -> None:
     import cv2
     import numpy as np
 
-    from posedetector.tui.state import calibration_status, for_the_app, menu_hints
+    from posedetector.app.status import calibration_status, for_the_app, menu_hints
 
     calib = tmp_path / "c920.yaml"
     fs = cv2.FileStorage(str(calib), cv2.FILE_STORAGE_WRITE)

@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 from textual.widgets import Input, Select
 
-from posedetector.config import Settings, load_settings
-from posedetector.settings import CameraSettings
+from posedetector.io.settings import CameraSettings
+from posedetector.io.settings_file import Settings, load_settings
 from posedetector.tui.screens.follow import OTHER, FollowScreen
 from posedetector.tui.screens.home import HomeScreen
 from test_tui_support import make_test_app, real_camera_settings, temp_settings, wait_for, widget_text

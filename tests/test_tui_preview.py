@@ -16,12 +16,12 @@ from rich.console import Console
 from rich.text import Text
 from textual.app import App, ComposeResult
 
+from posedetector.app.live import FrameGrabber, RateMeter, SourceRegistry
+from posedetector.app.recording import CSV_COLUMNS, PoseRecorder, RecordingSlot
 from posedetector.errors import SourceError
 from posedetector.pipeline import FrameResult
-from posedetector.pose import MarkerPose
+from posedetector.pose.single import MarkerPose
 from posedetector.sources.base import Frame, FrameSource, SourceInfo
-from posedetector.tui.live import FrameGrabber, RateMeter, SourceRegistry
-from posedetector.tui.recording import CSV_COLUMNS, PoseRecorder, RecordingSlot
 from posedetector.tui.widgets.preview import HALF_BLOCK, Overlay, Preview, fit_cells, make_picture
 
 

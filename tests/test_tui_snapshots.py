@@ -22,7 +22,7 @@ import pytest
 import textual
 from textual.widgets import Input
 
-from posedetector.config import GenerateSettings, Settings
+from posedetector.io.settings_file import GenerateSettings, Settings
 from posedetector.sources.discovery import synthetic_camera
 from posedetector.tui.screens.base import LiveScreen
 from posedetector.tui.widgets.preview import Preview

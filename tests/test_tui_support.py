@@ -15,14 +15,20 @@ from pathlib import Path
 
 import pytest
 
-from posedetector.config import LoadedSettings, Settings, SettingsStore, load_settings, save_settings
+from posedetector.app.status import is_synthetic
 from posedetector.errors import SourceError
-from posedetector.settings import CameraSettings
+from posedetector.io.settings import CameraSettings
+from posedetector.io.settings_file import (
+    LoadedSettings,
+    Settings,
+    SettingsStore,
+    load_settings,
+    save_settings,
+)
 from posedetector.sources import make_source
 from posedetector.sources.base import Frame, FrameSource, SourceInfo
 from posedetector.sources.discovery import CameraInfo, CameraMode, synthetic_camera
 from posedetector.tui.app import PoseDetectorApp
-from posedetector.tui.state import is_synthetic
 
 TEST_FPS = 6.0
 FAKE_CAMERA = CameraInfo(

@@ -7,15 +7,15 @@ import dataclasses
 import numpy as np
 import pytest
 
+from posedetector.geometry.transforms import matrix_to_rvec, rot_x
+from posedetector.io.settings import TagSettings
 from posedetector.pipeline import PosePipeline
-from posedetector.pose import translation_sigma_mm
-from posedetector.settings import TagSettings
+from posedetector.pose.single import translation_sigma_mm
 from posedetector.sim.effects import Effects, apply_camera, to_uint8
 from posedetector.sim.renderer import Placement, Renderer
 from posedetector.sim.scene import FACING_CAMERA, default_camera
 from posedetector.sim.targets import MarkerTarget
 from posedetector.sources.base import Frame
-from posedetector.transforms import matrix_to_rvec, rot_x
 
 CAM = default_camera(1280, 720)
 

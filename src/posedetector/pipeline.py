@@ -8,13 +8,13 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from posedetector.camera_model import CameraModel
 from posedetector.errors import InputError
-from posedetector.filters import PoseFilter
-from posedetector.markers import MarkerDetector, Refinement, TrackingDetector
-from posedetector.objects import ObjectPose, RigidObject, solve_object
-from posedetector.pose import MarkerPose, solve_marker_candidates, translation_sigma_mm
-from posedetector.settings import TagSettings
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.io.settings import TagSettings
+from posedetector.markers.detector import MarkerDetector, Refinement, TrackingDetector
+from posedetector.pose.filters import PoseFilter
+from posedetector.pose.objects import ObjectPose, RigidObject, solve_object
+from posedetector.pose.single import MarkerPose, solve_marker_candidates, translation_sigma_mm
 from posedetector.sources.base import Frame
 
 

@@ -21,8 +21,8 @@ import numpy as np
 from posedetector.calibration import coverage as cov
 from posedetector.calibration.patterns import Detection, PatternDetector, PatternSpec
 from posedetector.calibration.views import DEFAULT_MAX_BLUR_PX
-from posedetector.calibration_io import write_atomic
 from posedetector.errors import InputError
+from posedetector.io.calibration_files import write_atomic
 from posedetector.sources.base import Frame
 
 CAPTURE_FILE = "capture.json"

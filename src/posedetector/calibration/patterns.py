@@ -15,9 +15,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from posedetector import dictionaries
-from posedetector.camera_model import CameraModel
 from posedetector.errors import InputError
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.markers import dictionaries
 from posedetector.sim.targets import CharucoTarget, ChessboardTarget
 
 CHESSBOARD = "chessboard"

@@ -26,9 +26,9 @@ from posedetector.calibration.coverage import CORNER_NAMES
 from posedetector.calibration.patterns import Detection
 from posedetector.calibration.solve import ModelOptions, Solution, solve, view_residuals_px
 from posedetector.calibration.views import CalibrationError, Progress
-from posedetector.camera_model import CameraModel
-from posedetector.pose import marker_object_points
-from posedetector.transforms import matrix_to_rvec
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.geometry.transforms import matrix_to_rvec
+from posedetector.pose.single import marker_object_points
 
 Z95 = 1.96
 MIN_HALF_VIEWS = 4

@@ -25,7 +25,7 @@ from posedetector.calibration.quality import (
 )
 from posedetector.calibration.solve import ModelOptions, Solution, solve_rejecting_outliers
 from posedetector.calibration.views import Progress, Rejected, ViewSet
-from posedetector.camera_model import CameraModel
+from posedetector.geometry.camera_model import CameraModel
 
 DEFAULT_POSE_MARKER_MM = 50.0
 DEFAULT_POSE_DISTANCE_MM = 500.0

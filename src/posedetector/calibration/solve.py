@@ -17,8 +17,8 @@ import numpy as np
 
 from posedetector.calibration.patterns import Detection
 from posedetector.calibration.views import MIN_VIEWS, CalibrationError, Progress, Rejected
-from posedetector.camera_model import CameraModel
 from posedetector.errors import InputError
+from posedetector.geometry.camera_model import CameraModel
 
 MODELS = ("plumb_bob", "rational")
 OUTLIER_FACTOR = 3.0

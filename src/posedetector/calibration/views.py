@@ -22,8 +22,8 @@ from posedetector.calibration.patterns import (
     PatternSpec,
     to_gray,
 )
-from posedetector.camera_model import CameraModel
 from posedetector.errors import InputError, PoseDetectorError
+from posedetector.geometry.camera_model import CameraModel
 from posedetector.sources.images import IMAGE_EXTENSIONS, list_images, read_image
 
 DEFAULT_MAX_BLUR_PX = 4.0

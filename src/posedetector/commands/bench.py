@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from posedetector.errors import InputError
-from posedetector.settings import RESOLUTIONS
+from posedetector.io.settings import RESOLUTIONS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -46,7 +46,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from posedetector import bench
+    from posedetector.evaluation import bench
 
     resolutions = [r.strip() for r in args.resolutions.split(",") if r.strip()]
     for r in resolutions:

@@ -21,8 +21,14 @@ from posedetector.calibration import (
     read_capture_meta,
 )
 from posedetector.calibration.report import DEFAULT_POSE_DISTANCE_MM, DEFAULT_POSE_MARKER_MM
-from posedetector.calibration_io import ROS, WRITE_FORMATS, save_calibration, save_npy_pair, write_atomic
 from posedetector.errors import InputError
+from posedetector.io.calibration_files import (
+    ROS,
+    WRITE_FORMATS,
+    save_calibration,
+    save_npy_pair,
+    write_atomic,
+)
 
 DEFAULT_DIR = Path("calib_data")
 

@@ -19,7 +19,7 @@ from posedetector.calibration.capture import KEPT, NOT_FOUND
 from posedetector.commands.calibrate import add_pattern_args, pattern_flags, pattern_spec, safe_name
 from posedetector.commands.common import add_source_args, camera_settings
 from posedetector.errors import InputError
-from posedetector.settings import CameraSettings
+from posedetector.io.settings import CameraSettings
 from posedetector.sources import FrameSource, make_source
 from posedetector.sources.synthetic_board import PREFIX, SyntheticBoardSource, is_board_source
 

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import argparse
 
-from posedetector import dictionaries
-from posedetector.calibration_io import load_calibration
-from posedetector.camera_model import CameraModel
 from posedetector.errors import CalibrationFileError
-from posedetector.settings import CameraSettings, TagSettings
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.io.calibration_files import load_calibration
+from posedetector.io.settings import CameraSettings, TagSettings
+from posedetector.markers import dictionaries
 from posedetector.sources.base import FrameSource
 
 

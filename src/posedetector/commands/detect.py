@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from posedetector.app.sinks import ConsoleTable, JsonlSink
 from posedetector.commands.common import (
     add_source_args,
     add_tag_args,
@@ -14,11 +15,10 @@ from posedetector.commands.common import (
     tag_settings,
 )
 from posedetector.errors import InputError
-from posedetector.filters import PoseFilter
-from posedetector.markers import REFINEMENTS
-from posedetector.objects import load_object
+from posedetector.markers.detector import REFINEMENTS
 from posedetector.pipeline import PosePipeline
-from posedetector.sinks import ConsoleTable, JsonlSink
+from posedetector.pose.filters import PoseFilter
+from posedetector.pose.objects import load_object
 from posedetector.sources import make_source
 
 

@@ -6,6 +6,7 @@ import argparse
 import sys
 from typing import TextIO
 
+from posedetector.app.sinks import JsonlSink
 from posedetector.commands.common import (
     add_source_args,
     add_tag_args,
@@ -14,17 +15,16 @@ from posedetector.commands.common import (
     tag_settings,
 )
 from posedetector.errors import InputError
-from posedetector.follow import FollowLoop, FollowStep, safe_stop
-from posedetector.markers import REFINEMENTS
+from posedetector.markers.detector import REFINEMENTS
 from posedetector.pantilt import PROTOCOLS, make_driver
+from posedetector.pantilt.axes import AxisCalibration
 from posedetector.pantilt.base import PanTilt
-from posedetector.pantilt.calibration import AxisCalibration
 from posedetector.pantilt.controller import ControllerConfig, FollowController
 from posedetector.pantilt.errors import PanTiltConfigError, PanTiltError
-from posedetector.pantilt.sim import SimClock
+from posedetector.pantilt.follow_loop import FollowLoop, FollowStep, safe_stop
+from posedetector.pantilt.sim.device import SimClock
 from posedetector.pipeline import PosePipeline
 from posedetector.sim.pantilt_scene import PanTiltCameraSource, PanTiltScene, follow_camera
-from posedetector.sinks import JsonlSink
 from posedetector.sources import FrameSource, make_source
 
 ORDER = 30

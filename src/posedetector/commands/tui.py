@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from posedetector.config import SETTINGS_ENV
+from posedetector.io.settings_file import SETTINGS_ENV
 
 ORDER = 5
 

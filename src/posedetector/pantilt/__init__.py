@@ -6,8 +6,8 @@
 
 from __future__ import annotations
 
+from posedetector.pantilt.axes import AxisCalibration, MotionLimits, default_pan, default_tilt
 from posedetector.pantilt.base import Capabilities, PanTilt, open_serial
-from posedetector.pantilt.calibration import AxisCalibration, MotionLimits, default_pan, default_tilt
 from posedetector.pantilt.controller import ControllerConfig, FollowController, FollowState, Observation
 from posedetector.pantilt.errors import PanTiltConfigError, PanTiltError
 from posedetector.pantilt.line import LinePanTilt

@@ -18,7 +18,7 @@ from typing import Any, ClassVar
 
 import serial
 
-from posedetector.pantilt.calibration import AxisCalibration, MotionLimits, default_pan, default_tilt
+from posedetector.pantilt.axes import AxisCalibration, MotionLimits, default_pan, default_tilt
 from posedetector.pantilt.errors import (
     DeviceDisconnectedError,
     NoReplyError,
@@ -32,8 +32,8 @@ SerialFactory = Callable[..., Any]
 
 # The in-process simulators answer to sim://; registering here makes the URL work wherever the
 # package is imported (the CLI, tests, a user's script).
-if "posedetector.pantilt" not in serial.protocol_handler_packages:
-    serial.protocol_handler_packages.append("posedetector.pantilt")
+if "posedetector.pantilt.sim" not in serial.protocol_handler_packages:
+    serial.protocol_handler_packages.append("posedetector.pantilt.sim")
 
 
 @dataclass(frozen=True)

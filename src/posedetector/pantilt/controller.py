@@ -28,7 +28,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from posedetector.pantilt.calibration import AxisCalibration, default_pan, default_tilt
+from posedetector.pantilt.axes import AxisCalibration, default_pan, default_tilt
 from posedetector.pantilt.dynamics import ServoHorn, Slew
 from posedetector.pantilt.errors import PanTiltConfigError
 from posedetector.pantilt.kinematics import aim_deg, bearing_error_deg, cam2base_rotation, desired_point_cam

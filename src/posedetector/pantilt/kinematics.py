@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from posedetector.transforms import rot_x, rot_y
+from posedetector.geometry.transforms import rot_x, rot_y
 
 
 def cam2base_rotation(pan_deg: float, tilt_deg: float) -> np.ndarray:

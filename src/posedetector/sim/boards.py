@@ -17,12 +17,12 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from posedetector.camera_model import CameraModel
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.geometry.transforms import matrix_to_rvec, rvec_to_matrix
 from posedetector.sim.effects import Effects, apply_camera, clutter_background, lighting_field, to_uint8
 from posedetector.sim.renderer import Placement, Renderer
 from posedetector.sim.scene import default_camera
 from posedetector.sim.targets import CharucoTarget, ChessboardTarget
-from posedetector.transforms import matrix_to_rvec, rvec_to_matrix
 
 BoardTarget = ChessboardTarget | CharucoTarget
 

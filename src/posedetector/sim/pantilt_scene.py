@@ -24,17 +24,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from posedetector.camera_model import CameraModel
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.geometry.transforms import matrix_to_rvec, rot_x, rot_y, rvec_to_matrix
 from posedetector.pantilt.dynamics import ServoHorn
-from posedetector.pantilt.sim import SimClock
+from posedetector.pantilt.sim.device import SimClock
 from posedetector.pipeline import FrameResult
-from posedetector.pose import MarkerPose, marker_object_points, solve_marker_pose
+from posedetector.pose.single import MarkerPose, marker_object_points, solve_marker_pose
 from posedetector.sim.effects import Effects, apply_camera, lighting_field, to_uint8
 from posedetector.sim.renderer import Placement, Renderer
 from posedetector.sim.scene import FACING_CAMERA
 from posedetector.sim.targets import MarkerTarget
 from posedetector.sources.base import Frame, RenderedSource, SceneHints, SourceInfo
-from posedetector.transforms import matrix_to_rvec, rot_x, rot_y, rvec_to_matrix
 
 
 def follow_camera(width: int = 640, height: int = 480) -> CameraModel:

@@ -18,9 +18,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from posedetector.camera_model import CameraModel
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.geometry.transforms import rvec_to_matrix
 from posedetector.sim.targets import Target
-from posedetector.transforms import rvec_to_matrix
 
 
 @dataclass(frozen=True)

@@ -11,11 +11,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from posedetector.camera_model import CameraModel
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.geometry.transforms import matrix_to_rvec, rot_x, rot_y, rot_z
 from posedetector.sim.effects import Effects, apply_camera, clutter_background, lighting_field, to_uint8
 from posedetector.sim.renderer import Placement, Renderer
 from posedetector.sim.targets import MarkerTarget
-from posedetector.transforms import matrix_to_rvec, rot_x, rot_y, rot_z
 
 # Faces the camera: marker z (out of the face) points back at the camera, marker y up in the image.
 FACING_CAMERA = rot_x(180.0)

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from posedetector import dictionaries
+from posedetector.markers import dictionaries
 
 MAX_TEXTURE_PX = 8192
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from posedetector.errors import SourceError
-from posedetector.settings import CameraSettings
+from posedetector.io.settings import CameraSettings
 from posedetector.sources.base import Frame, FrameSource, SceneHints, SourceInfo
 
 __all__ = ["Frame", "FrameSource", "SceneHints", "SourceInfo", "make_source"]

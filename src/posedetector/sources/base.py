@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from posedetector.camera_model import CameraModel
+from posedetector.geometry.camera_model import CameraModel
 
 
 @dataclass

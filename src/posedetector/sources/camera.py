@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from posedetector.errors import SourceError
-from posedetector.settings import CameraSettings
+from posedetector.io.settings import CameraSettings
 from posedetector.sources.base import Frame, FrameSource, SourceInfo
 from posedetector.sources.discovery import fourcc_to_str
 

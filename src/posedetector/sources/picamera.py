@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from posedetector.errors import SourceError
-from posedetector.settings import CameraSettings
+from posedetector.io.settings import CameraSettings
 from posedetector.sources.base import Frame, FrameSource, SourceInfo
 
 NOT_INSTALLED = (

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 from posedetector.errors import SourceError
-from posedetector.settings import CameraSettings
+from posedetector.io.settings import CameraSettings
 from posedetector.sim.scene import MarkerScene, default_scene
 from posedetector.sources.base import Frame, RenderedSource, SceneHints, SourceInfo
 

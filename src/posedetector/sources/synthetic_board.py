@@ -14,7 +14,7 @@ from collections.abc import Callable, Iterator
 import numpy as np
 
 from posedetector.errors import SourceError
-from posedetector.settings import CameraSettings
+from posedetector.io.settings import CameraSettings
 from posedetector.sim.boards import BoardTarget, WavingBoard
 from posedetector.sim.scene import default_camera
 from posedetector.sim.targets import CharucoTarget, ChessboardTarget

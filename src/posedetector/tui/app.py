@@ -25,13 +25,13 @@ from textual.binding import Binding, BindingType
 from textual.screen import Screen
 from textual.widgets import Input
 
-from posedetector.config import Settings, SettingsError, SettingsStore
-from posedetector.settings import CameraSettings
+from posedetector.app.live import SourceRegistry
+from posedetector.app.status import for_the_app, is_synthetic
+from posedetector.io.settings import CameraSettings
+from posedetector.io.settings_file import Settings, SettingsError, SettingsStore
 from posedetector.sources import make_source
 from posedetector.sources.base import FrameSource
 from posedetector.sources.discovery import CameraInfo, list_cameras
-from posedetector.tui.live import SourceRegistry
-from posedetector.tui.state import for_the_app, is_synthetic
 
 log = logging.getLogger(__name__)
 

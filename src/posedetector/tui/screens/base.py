@@ -21,12 +21,12 @@ from textual.screen import Screen
 from textual.widgets import Footer, Header, Static
 from textual.worker import get_current_worker
 
+from posedetector.app.live import FrameGrabber, FrameProcessor, RateMeter, show_frame
+from posedetector.app.status import for_the_app
 from posedetector.errors import PoseDetectorError
-from posedetector.settings import CameraSettings
+from posedetector.io.settings import CameraSettings
 from posedetector.sources.base import FrameSource, SourceInfo
-from posedetector.tui.live import FrameGrabber, FrameProcessor, RateMeter, show_frame
 from posedetector.tui.messages import FrameProcessed, SourceClosed, SourceFailed, SourceOpened
-from posedetector.tui.state import for_the_app
 from posedetector.tui.widgets.preview import Preview, make_picture
 
 if TYPE_CHECKING:
@@ -280,7 +280,7 @@ class CalibrationChoices:
         )
 
     def _calibration_picked(self: LiveScreen, path: Path | None) -> None:  # type: ignore[misc]
-        from posedetector.calibration_io import load_calibration
+        from posedetector.io.calibration_files import load_calibration
 
         if path is None:
             return

@@ -45,6 +45,8 @@ from textual.timer import Timer
 from textual.widgets import Button, Checkbox, ContentSwitcher, Input, ProgressBar, Select, Static
 from textual.worker import get_current_worker
 
+from posedetector.app.live import FrameProcessor, Processed
+from posedetector.app.status import for_the_app, is_synthetic
 from posedetector.calibration import (
     MIN_VIEWS,
     CalibrationResult,
@@ -61,19 +63,17 @@ from posedetector.calibration import (
 )
 from posedetector.calibration.capture import KEPT
 from posedetector.calibration.coverage import bars, grid_counts, outer_corners
-from posedetector.calibration_io import save_calibration
-from posedetector.camera_model import CameraModel
 from posedetector.commands.calibrate import safe_name
-from posedetector.config import BoardSettings
-from posedetector.dictionaries import all_dictionaries
 from posedetector.errors import PoseDetectorError
-from posedetector.settings import CameraSettings
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.io.calibration_files import save_calibration
+from posedetector.io.settings import CameraSettings
+from posedetector.io.settings_file import BoardSettings
+from posedetector.markers.dictionaries import all_dictionaries
 from posedetector.sources.base import Frame, FrameSource, SourceInfo
 from posedetector.sources.synthetic_board import SyntheticBoardSource
-from posedetector.tui.live import FrameProcessor, Processed
 from posedetector.tui.messages import FrameProcessed, SourceClosed, SourceFailed, SourceOpened
 from posedetector.tui.screens.base import LiveScreen
-from posedetector.tui.state import for_the_app, is_synthetic
 from posedetector.tui.widgets.chart import column_chart
 from posedetector.tui.widgets.coverage import bars_text, grid_text
 from posedetector.tui.widgets.path_picker import PathPicker

@@ -13,11 +13,11 @@ from textual.containers import Horizontal, Vertical
 from textual.widgets import OptionList, RadioButton, RadioSet, Select, Static
 from textual.widgets.option_list import Option
 
-from posedetector.settings import RESOLUTIONS, CameraSettings
+from posedetector.app.status import is_synthetic, mode_label
+from posedetector.io.settings import RESOLUTIONS, CameraSettings
 from posedetector.sources.discovery import CameraInfo, summarize_modes, synthetic_camera
 from posedetector.tui.messages import CamerasListed, FrameProcessed, SourceClosed, SourceFailed, SourceOpened
 from posedetector.tui.screens.base import LiveScreen
-from posedetector.tui.state import is_synthetic, mode_label
 from posedetector.tui.widgets.preview import Preview
 
 RESOLUTION_NAMES = tuple(RESOLUTIONS)  # 480p, 720p, 1080p

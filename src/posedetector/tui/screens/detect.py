@@ -15,21 +15,21 @@ from textual.binding import Binding, BindingType
 from textual.containers import Grid, Horizontal, Vertical
 from textual.widgets import Button, ContentSwitcher, DataTable, Static
 
-from posedetector.calibration_io import load_calibration
-from posedetector.camera_model import CameraModel
-from posedetector.config import Settings
-from posedetector.draw import annotate
+from posedetector.app.live import Processed
+from posedetector.app.overlay import annotate
+from posedetector.app.recording import RecordingSlot
+from posedetector.app.status import calibration_status, is_synthetic, tag_label
 from posedetector.errors import CalibrationFileError, PoseDetectorError
-from posedetector.filters import PoseFilter
-from posedetector.markers import Refinement
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.io.calibration_files import load_calibration
+from posedetector.io.settings import CameraSettings, TagSettings
+from posedetector.io.settings_file import Settings
+from posedetector.markers.detector import Refinement
 from posedetector.pipeline import FrameResult, PosePipeline
-from posedetector.settings import CameraSettings, TagSettings
+from posedetector.pose.filters import PoseFilter
 from posedetector.sources.base import Frame, FrameSource, SourceInfo
-from posedetector.tui.live import Processed
 from posedetector.tui.messages import FrameProcessed, SourceClosed, SourceFailed, SourceOpened
-from posedetector.tui.recording import RecordingSlot
 from posedetector.tui.screens.base import CalibrationChoices, LiveScreen
-from posedetector.tui.state import calibration_status, is_synthetic, tag_label
 from posedetector.tui.widgets.preview import BGR, Overlay, Preview
 
 COLUMNS = ("id", "x mm", "y mm", "z mm", "roll °", "pitch °", "yaw °", "err px", "± mm")

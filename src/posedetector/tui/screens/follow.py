@@ -33,17 +33,7 @@ from textual.containers import Grid, Horizontal, Vertical
 from textual.message import Message
 from textual.widgets import Button, ContentSwitcher, Input, Select, Static
 
-from posedetector.camera_model import CameraModel
-from posedetector.config import PanTiltSettings
-from posedetector.errors import PoseDetectorError
-from posedetector.follow import FollowStep
-from posedetector.pantilt import PROTOCOLS
-from posedetector.pantilt.controller import FollowState
-from posedetector.settings import CameraSettings
-from posedetector.sources.base import FrameSource, SourceInfo
-from posedetector.tui.live import Processed
-from posedetector.tui.messages import FrameProcessed, SourceClosed, SourceFailed, SourceOpened
-from posedetector.tui.pantilt_session import (
+from posedetector.app.follow_session import (
     SIMULATED_PORTS,
     FollowConfig,
     FollowFrame,
@@ -51,9 +41,19 @@ from posedetector.tui.pantilt_session import (
     PanTiltSession,
     protocol_of,
 )
+from posedetector.app.live import Processed
+from posedetector.app.status import calibration_status, is_synthetic
+from posedetector.errors import PoseDetectorError
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.io.settings import CameraSettings
+from posedetector.io.settings_file import PanTiltSettings
+from posedetector.pantilt import PROTOCOLS
+from posedetector.pantilt.controller import FollowState
+from posedetector.pantilt.follow_loop import FollowStep
+from posedetector.sources.base import FrameSource, SourceInfo
+from posedetector.tui.messages import FrameProcessed, SourceClosed, SourceFailed, SourceOpened
 from posedetector.tui.screens.base import CalibrationChoices, LiveScreen
 from posedetector.tui.screens.detect import camera_and_tags, pose_overlay
-from posedetector.tui.state import calibration_status, is_synthetic
 from posedetector.tui.widgets.preview import Preview
 
 OTHER = "__other__"
@@ -81,7 +81,7 @@ the marker where you want it in the picture.
   pan-tilt cannot change it, so it is only reported as the distance error.
 - **Port**: the board's serial port (a Pololu Maestro in *USB Dual Port* mode shows as two ports: use the
   first), a **simulated** unit to try it without hardware, or *Other* for any port or URL
-  (`/dev/ttyUSB0`, `socket://host:port`, a pty from `python -m posedetector.pantilt.pty_sim`).
+  (`/dev/ttyUSB0`, `socket://host:port`, a pty from `python -m posedetector.pantilt.sim.pty`).
   `r` looks for ports again. **Protocol**: Maestro, or our line protocol (the firmware in `firmware/`).
 - **Start** (`Enter`): the picture shows the marker (outline, axes, id) and, as a yellow cross, where it
   should be. Beside it: the controller's **state** (TRACK following, HOLD marker lost, HOME going home

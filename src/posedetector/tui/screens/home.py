@@ -13,8 +13,8 @@ from textual.containers import Horizontal, Vertical
 from textual.widgets import OptionList, Static
 from textual.widgets.option_list import Option
 
+from posedetector.app.status import calibration_status, menu_hints, mode_label, tag_label
 from posedetector.tui.screens.base import BaseScreen
-from posedetector.tui.state import calibration_status, menu_hints, mode_label, tag_label
 
 MENU: tuple[tuple[str, str, str], ...] = (
     ("camera", "1", "Camera"),

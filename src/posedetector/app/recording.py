@@ -13,9 +13,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
 
+from posedetector.app.sinks import JsonlSink
 from posedetector.errors import InputError
 from posedetector.pipeline import FrameResult
-from posedetector.sinks import JsonlSink
 
 CSV_COLUMNS = (
     "frame", "timestamp_s", "image", "id", "dictionary", "side_mm",

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from posedetector.camera_model import CameraModel
-from posedetector.transforms import euler_zyx_deg, rotation_angle_deg, rvec_to_matrix
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.geometry.transforms import euler_zyx_deg, rotation_angle_deg, rvec_to_matrix
 
 
 def marker_object_points(side_mm: float) -> np.ndarray:

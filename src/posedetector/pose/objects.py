@@ -26,12 +26,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from posedetector import dictionaries
-from posedetector.camera_model import CameraModel
 from posedetector.errors import InputError
-from posedetector.markers import Detection
-from posedetector.pose import marker_object_points
-from posedetector.transforms import euler_zyx_deg, rvec_to_matrix
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.geometry.transforms import euler_zyx_deg, rvec_to_matrix
+from posedetector.markers import dictionaries
+from posedetector.markers.detector import Detection
+from posedetector.pose.single import marker_object_points
 
 
 @dataclass(frozen=True)

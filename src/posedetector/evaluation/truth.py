@@ -12,15 +12,15 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from posedetector import dictionaries
-from posedetector.camera_model import CameraModel
-from posedetector.markers import OPENCV_REFINEMENTS
-from posedetector.pose import marker_object_points
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.geometry.transforms import matrix_to_rvec, rotation_angle_deg, rvec_to_matrix
+from posedetector.markers import dictionaries
+from posedetector.markers.detector import OPENCV_REFINEMENTS
+from posedetector.pose.single import marker_object_points
 from posedetector.sim.effects import Effects, apply_camera, clutter_background, lighting_field, to_uint8
 from posedetector.sim.renderer import Placement, Renderer
 from posedetector.sim.scene import FACING_CAMERA, default_camera
 from posedetector.sim.targets import MarkerTarget
-from posedetector.transforms import matrix_to_rvec, rotation_angle_deg, rvec_to_matrix
 
 # A method maps an image to [(id, rvec, tvec_mm)].
 Method = Callable[[np.ndarray], list[tuple[int, np.ndarray, np.ndarray]]]

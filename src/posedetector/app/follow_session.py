@@ -23,17 +23,17 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
-from posedetector.camera_model import CameraModel
-from posedetector.config import Settings
-from posedetector.follow import ExitAction, FollowLoop, FollowStep, safe_stop
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.io.settings import CameraSettings
+from posedetector.io.settings_file import Settings
 from posedetector.pantilt import make_driver
+from posedetector.pantilt.axes import AxisCalibration, default_pan, default_tilt
 from posedetector.pantilt.base import PanTilt
-from posedetector.pantilt.calibration import AxisCalibration, default_pan, default_tilt
 from posedetector.pantilt.controller import ControllerConfig, FollowController
 from posedetector.pantilt.errors import PanTiltError
-from posedetector.pantilt.sim import SimClock
+from posedetector.pantilt.follow_loop import ExitAction, FollowLoop, FollowStep, safe_stop
+from posedetector.pantilt.sim.device import SimClock
 from posedetector.pipeline import PosePipeline
-from posedetector.settings import CameraSettings
 from posedetector.sim.pantilt_scene import PanTiltCameraSource, PanTiltScene, follow_camera
 from posedetector.sources.base import Frame, FrameSource, SourceInfo
 

@@ -11,11 +11,11 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from posedetector.calibration_io import load_calibration
-from posedetector.camera_model import CameraModel
-from posedetector.config import Settings
 from posedetector.errors import PoseDetectorError
-from posedetector.settings import CameraSettings
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.io.calibration_files import load_calibration
+from posedetector.io.settings import CameraSettings
+from posedetector.io.settings_file import Settings
 
 # Keys a calibration file may carry its date, RMS error and verdict under (ours and OpenCV's/ROS's).
 _DATE_KEYS = ("calibration_time", "calibration_date", "date", "time")

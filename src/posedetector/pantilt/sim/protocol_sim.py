@@ -14,7 +14,7 @@ from typing import Any
 
 from serial.serialutil import PortNotOpenError, SerialBase, SerialException
 
-from posedetector.pantilt.sim import Faults, SimDevice, make_device
+from posedetector.pantilt.sim.device import Faults, SimDevice, make_device
 
 _INT_OPTIONS = ("channels", "mute_after", "garble_after", "unplug_after")
 _BOOL_OPTIONS = ("mute", "garble", "banner")

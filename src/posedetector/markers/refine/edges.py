@@ -31,7 +31,7 @@ import math
 import cv2
 import numpy as np
 
-from posedetector.camera_model import CameraModel
+from posedetector.geometry.camera_model import CameraModel
 
 PROFILE_SAMPLES = 21
 """Samples across each edge, from -half to +half."""

@@ -16,19 +16,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from posedetector.camera_model import CameraModel
-from posedetector.evaluation import (
-    AccuracyStats,
-    Method,
-    accuracy_frames,
-    clutter_frames,
-    evaluate,
-    plain_opencv,
-)
-from posedetector.markers import Refinement
-from posedetector.pipeline import PosePipeline
-from posedetector.pose import solve_marker_pose
-from posedetector.precision import (
+from posedetector.evaluation.cramer_rao import (
     ErrorFloor,
     PoseMethod,
     PoseSpread,
@@ -36,12 +24,24 @@ from posedetector.precision import (
     error_floor,
     observed_spread,
 )
-from posedetector.settings import RESOLUTIONS, TagSettings
+from posedetector.evaluation.truth import (
+    AccuracyStats,
+    Method,
+    accuracy_frames,
+    clutter_frames,
+    evaluate,
+    plain_opencv,
+)
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.geometry.transforms import matrix_to_rvec, rot_x
+from posedetector.io.settings import RESOLUTIONS, TagSettings
+from posedetector.markers.detector import Refinement
+from posedetector.pipeline import PosePipeline
+from posedetector.pose.single import solve_marker_pose
 from posedetector.sim.effects import Effects
 from posedetector.sim.scene import FACING_CAMERA, default_camera
 from posedetector.sim.targets import MarkerTarget
 from posedetector.sources.base import Frame
-from posedetector.transforms import matrix_to_rvec, rot_x
 
 
 def pipeline_method(pipeline: PosePipeline) -> Method:
@@ -315,7 +315,7 @@ class TrackingSpeed:
 
 def tracking_speed(n_frames: int = 90, rounds: int = 3) -> TrackingSpeed:
     """Median ms/frame on the synthetic camera's moving markers at 720p."""
-    from posedetector.settings import CameraSettings
+    from posedetector.io.settings import CameraSettings
     from posedetector.sources.synthetic import SyntheticSource
 
     source = SyntheticSource(CameraSettings("synthetic", 1280, 720, realtime=False))

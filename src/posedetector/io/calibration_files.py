@@ -47,9 +47,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from posedetector.camera_model import CameraModel
 from posedetector.errors import CalibrationFileError
-from posedetector.files import replace_atomically
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.io.files import replace_atomically
 
 # Format names, stored in CameraModel.extra["source_format"] (and SavedFile.format).
 ROS_YAML = "ros-yaml"

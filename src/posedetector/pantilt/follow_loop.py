@@ -21,12 +21,12 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
+from posedetector.pantilt.axes import MotionLimits
 from posedetector.pantilt.base import PanTilt
-from posedetector.pantilt.calibration import MotionLimits
 from posedetector.pantilt.controller import ControlOutput, FollowController, FollowState, Observation
 from posedetector.pantilt.errors import DeviceReportedError, NoReplyError, PanTiltError, ProtocolError
 from posedetector.pipeline import FrameResult
-from posedetector.pose import MarkerPose
+from posedetector.pose.single import MarkerPose
 from posedetector.sources.base import Frame, FrameSource
 
 ExitAction = Literal["home", "relax", "hold"]

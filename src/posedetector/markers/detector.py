@@ -8,16 +8,16 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from posedetector import dictionaries
-from posedetector.camera_model import CameraModel
-from posedetector.model_fit import ModelRefiner
-from posedetector.refine import CONTOUR_INSET_PX, EdgeRefiner, _expand
-from posedetector.template_fit import TemplateRefiner
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.markers import dictionaries
+from posedetector.markers.refine.edges import CONTOUR_INSET_PX, EdgeRefiner, _expand
+from posedetector.markers.refine.model import ModelRefiner
+from posedetector.markers.refine.template import TemplateRefiner
 
 Refinement = Literal["edges", "model", "none", "subpix", "contour", "apriltag"]
-# OpenCV's own refinements; "edges" is ours (posedetector.refine) on top of unrefined corners, and
-# "model" fits the decoded marker to its pixels: from OpenCV's corners (posedetector.template_fit),
-# or where that gives up, from the edges' corners (posedetector.model_fit).
+# OpenCV's own refinements; "edges" is ours (markers.refine.edges) on top of unrefined corners, and
+# "model" fits the decoded marker to its pixels: from OpenCV's corners (posedetector.markers.refine.template),
+# or where that gives up, from the edges' corners (posedetector.markers.refine.model).
 OPENCV_REFINEMENTS: dict[str, int] = {
     "none": cv2.aruco.CORNER_REFINE_NONE,
     "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
@@ -67,7 +67,7 @@ class MarkerDetector:
     """Finds markers of one dictionary in BGR or gray images.
 
     The default refinement, ``edges``, fits lines to each marker's outer edges, reading only short
-    profiles across them (:mod:`posedetector.refine`): on rendered webcam-like frames it is
+    profiles across them (:mod:`posedetector.markers.refine.edges`): on rendered webcam-like frames it is
     several times more accurate than OpenCV's ``APRILTAG`` refinement for a fraction of a
     millisecond per frame (see ``posedetector bench``). Give the camera to :meth:`detect` so edges
     are fitted where they are straight (undistorted); without it they are fitted in pixels.

@@ -6,7 +6,7 @@ reboots when the port is opened (it notices the slave side opening and closing) 
 banner after ``boot_s``. :meth:`PtySimulator.unplug` closes the master, so the driver's next read
 or write fails exactly as with a pulled USB cable (EIO).
 
-Run ``python -m posedetector.pantilt.pty_sim line`` (or ``maestro``) to get a port to try by hand.
+Run ``python -m posedetector.pantilt.sim.pty line`` (or ``maestro``) to get a port to try by hand.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import threading
 import time
 import tty
 
-from posedetector.pantilt.sim import SimDevice, make_device
+from posedetector.pantilt.sim.device import SimDevice, make_device
 
 
 class PtySimulator:

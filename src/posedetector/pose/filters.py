@@ -13,8 +13,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from posedetector.pose import MarkerPose
-from posedetector.transforms import matrix_to_rvec, rvec_to_matrix
+from posedetector.geometry.transforms import matrix_to_rvec, rvec_to_matrix
+from posedetector.pose.single import MarkerPose
 
 
 def _alpha(cutoff_hz: float, dt: float) -> float:

@@ -26,9 +26,9 @@ import cv2
 import numpy as np
 
 from posedetector import __version__
-from posedetector.dictionaries import check_id, get_dictionary, info
 from posedetector.errors import InputError
-from posedetector.files import replace_atomically
+from posedetector.io.files import replace_atomically
+from posedetector.markers.dictionaries import check_id, get_dictionary, info
 
 PAPER_MM: dict[str, tuple[float, float]] = {"a4": (210.0, 297.0), "letter": (215.9, 279.4)}
 FORMATS: tuple[str, ...] = ("png", "svg", "pdf")

@@ -20,11 +20,11 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
-from posedetector.camera_model import CameraModel
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.geometry.transforms import matrix_to_rvec, rvec_to_matrix
 from posedetector.sim.effects import Effects, apply_camera, noise_sigma, to_uint8
 from posedetector.sim.renderer import Placement, Renderer
 from posedetector.sim.targets import Target
-from posedetector.transforms import matrix_to_rvec, rvec_to_matrix
 
 # A pose method maps an image to marker2cam (rvec rad, tvec mm) of the one marker in view, or None.
 PoseMethod = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray] | None]

@@ -12,7 +12,7 @@ Where it is, first match wins:
 It holds the camera (:class:`~posedetector.settings.CameraSettings`), the markers to detect
 (:class:`~posedetector.settings.TagSettings`), the tag generator's form, the calibration board, the
 pan-tilt connection and, per camera, the calibration file to use. Calibrations themselves stay in their
-own files (see :mod:`posedetector.calibration_io`); the settings only point at them.
+own files (see :mod:`posedetector.io.calibration_files`); the settings only point at them.
 
 A file that is not JSON, or whose values do not validate, is never overwritten: it is renamed to
 ``settings.json.invalid-YYYYmmdd-HHMMSS`` beside itself, the program starts with defaults and says so.
@@ -31,11 +31,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from posedetector import dictionaries
 from posedetector.errors import InputError, PoseDetectorError
-from posedetector.files import replace_atomically
-from posedetector.settings import CameraSettings, TagSettings
-from posedetector.tags import FORMATS, PAPER_MM
+from posedetector.io.files import replace_atomically
+from posedetector.io.settings import CameraSettings, TagSettings
+from posedetector.markers import dictionaries
+from posedetector.tags.sheets import FORMATS, PAPER_MM
 
 SETTINGS_ENV = "POSEDETECTOR_SETTINGS"
 SCHEMA_VERSION = 1

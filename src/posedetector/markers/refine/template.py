@@ -1,6 +1,6 @@
 """Marker corners by fitting the decoded marker's blurred template to its pixels, from OpenCV's corners.
 
-The model is that of :mod:`posedetector.model_fit` (the pattern through a homography, a Gaussian
+The model is that of :mod:`posedetector.markers.refine.model` (the pattern through a homography, a Gaussian
 blur, black and white each a plane, the background beyond a one-cell quiet zone), but it is drawn
 once per marker instead of once per step: on the marker's own cell grid, turned so the blur seen
 from there (its shape at the marker's centre) is an axis-aligned Gaussian. Each step then only
@@ -27,9 +27,9 @@ import math
 import cv2
 import numpy as np
 
-from posedetector.camera_model import CameraModel
-from posedetector.model_fit import MARGIN_CELLS, ModelRefiner, template
-from posedetector.refine import _median_rows
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.markers.refine.edges import _median_rows
+from posedetector.markers.refine.model import MARGIN_CELLS, ModelRefiner, template
 
 MAX_ITERATIONS = 6
 STOP_PX = 0.05

@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from posedetector.camera_model import CameraModel
+from posedetector.geometry.camera_model import CameraModel
 from posedetector.pipeline import FrameResult
 
 

@@ -7,7 +7,7 @@ marker, for uneven light) and, where it blurs into the fitted pixels, of what li
 one-cell quiet zone. Fitting those to the marker's pixels and half a cell of its quiet zone,
 by Gauss-Newton with robust weights, is the maximum-likelihood estimate: on rendered webcam frames
 its scatter is 1.0-1.6x the Cramér-Rao bound, against 1.9-3.8x for edge profiles
-(:mod:`posedetector.refine`), so it needs a quarter to half the frames for the same precision.
+(:mod:`posedetector.markers.refine.edges`), so it needs a quarter to half the frames for the same precision.
 
 The prediction is drawn by OpenCV, in the image: the pattern, one template pixel per drawn point,
 is remapped through the homography (and the lens distortion) onto a crop round the marker at 2x2
@@ -21,7 +21,7 @@ pixels' areas averaged), so the cost stops growing with the marker's size: such 
 measured to hundredths of a millimetre either way. After the edge fit it costs 2-5 ms per marker
 at 480p on one core, mostly the fixed cost of each step's calls.
 
-The ``model`` refinement first tries the cheaper template fit (:mod:`posedetector.template_fit`,
+The ``model`` refinement first tries the cheaper template fit (:mod:`posedetector.markers.refine.template`,
 the same model drawn once per marker) from OpenCV's corners; this fit is for the markers where
 that gives up. The edge fit starts it and checks it: where the two disagree beyond the edge fit's
 own uncertainty, the image is not what the model describes (a sharpened JPEG, a quiet zone of
@@ -36,8 +36,8 @@ import math
 import cv2
 import numpy as np
 
-from posedetector.camera_model import CameraModel
-from posedetector.refine import _NEXT, _OPPOSITE  # a quadrilateral's next and opposite corners
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.markers.refine.edges import _NEXT, _OPPOSITE  # a quadrilateral's next and opposite corners
 
 ITERATIONS = 6
 """Most Gauss-Newton steps from the edge-fitted corners (they start within a few hundredths of a

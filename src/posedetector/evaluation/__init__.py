@@ -1,0 +1,1 @@
+"""Scoring against known truth: accuracy, the Cramér-Rao bound and the benchmark."""

@@ -1,0 +1,1 @@
+"""Camera model (pinhole + distortion) and rigid transforms; the bottom layer."""

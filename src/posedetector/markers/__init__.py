@@ -1,0 +1,1 @@
+"""Marker dictionaries, the detector and corner refinements."""

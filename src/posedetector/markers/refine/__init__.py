@@ -1,0 +1,1 @@
+"""Corner refinements (edge fit, template fit, model fit)."""

@@ -1,0 +1,1 @@
+"""Simulated pan-tilt boards: the device model, pyserial's sim:// URL and a pty."""

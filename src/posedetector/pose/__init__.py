@@ -1,0 +1,1 @@
+"""Poses from corners: the single-marker solve, objects of several markers, filters."""

@@ -1,0 +1,1 @@
+"""Print-ready markers: PNG images and SVG/PDF sheets at an exact size."""
