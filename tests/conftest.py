@@ -1,29 +1,17 @@
-"""Shared fixtures. Real photos with published reference values live in ../shared/data/real."""
+"""Shared fixtures. Real photos with published reference values live in tests/data/real (each set has its
+SOURCE.md and licence)."""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _find_real_data() -> Path:
-    env = os.environ.get("POSEDETECTOR_REAL_DATA")
-    if env:
-        return Path(env)
-    for parent in [REPO, *REPO.parents]:
-        cand = parent / "shared" / "data" / "real"
-        if cand.is_dir():
-            return cand
-    raise FileNotFoundError(
-        "real reference photos not found: expected shared/data/real beside the repository "
-        "(or set POSEDETECTOR_REAL_DATA)"
-    )
+REAL_DATA = Path(__file__).resolve().parent / "data" / "real"
 
 
 @pytest.fixture(scope="session")
 def real_data() -> Path:
-    return _find_real_data()
+    """The folder of real reference sets, inside the repository so that the tests travel with a clone."""
+    return REAL_DATA

@@ -1,4 +1,4 @@
-"""Real photos with published reference values (../shared/data/real, see each SOURCE.md)."""
+"""Real photos with published reference values (tests/data/real, see each SOURCE.md)."""
 
 from __future__ import annotations
 
