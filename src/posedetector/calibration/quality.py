@@ -279,6 +279,25 @@ GOOD, USABLE, REDO = "good", "usable", "redo"
 _LEVEL = {GOOD: 0, USABLE: 1, REDO: 2}
 
 
+def rms_level(rms_px: float) -> str:
+    """The level (:data:`GOOD`, :data:`USABLE` or :data:`REDO`) a reprojection RMS in px earns alone."""
+    if rms_px >= RULES["usable_rms_px"]:
+        return REDO
+    return USABLE if rms_px >= RULES["good_rms_px"] else GOOD
+
+
+def heldout_limit_px(rms_px: float) -> float:
+    """The held-out RMS (px) above which a calibration of reprojection RMS ``rms_px`` is overfitted."""
+    return max(RULES["heldout_ratio"] * rms_px, rms_px + RULES["heldout_slack_px"])
+
+
+def heldout_level(heldout_px: float, rms_px: float) -> str:
+    """The level a held-out RMS ``heldout_px`` earns alone, for a fit of reprojection RMS ``rms_px``."""
+    if heldout_px >= RULES["usable_heldout_px"]:
+        return REDO
+    return USABLE if heldout_px > heldout_limit_px(rms_px) else GOOD
+
+
 @dataclass
 class Verdict:
     level: str
@@ -311,12 +330,13 @@ def verdict(
         add(REDO, f"only {n_views} views used (more than 10 needed)")
     elif n_views < r["good_views"]:
         add(USABLE, f"only {n_views} views used (more than 10 needed)")
-    if rms_px >= r["usable_rms_px"]:
+    rms = rms_level(rms_px)
+    if rms == REDO:
         add(
             REDO,
             f"reprojection RMS {rms_px:.2f} px (under 0.5 px needed): blurred views or a wrong board size",
         )
-    elif rms_px >= r["good_rms_px"]:
+    elif rms == USABLE:
         add(USABLE, f"reprojection RMS {rms_px:.2f} px (under 0.5 px needed)")
     for what, names in (("focal length", ("fx", "fy")), ("principal point", ("cx", "cy"))):
         worst = max(ci_pct[n] for n in names)
@@ -325,10 +345,10 @@ def verdict(
         elif worst >= r["good_ci_pct"]:
             add(USABLE, f"{what} uncertain to ±{worst:.1f} %")
     if heldout is not None:
-        limit = max(r["heldout_ratio"] * rms_px, rms_px + r["heldout_slack_px"])
-        if heldout.rms_px >= r["usable_heldout_px"]:
+        held = heldout_level(heldout.rms_px, rms_px)
+        if held == REDO:
             add(REDO, f"views left out of the fit are off by {heldout.rms_px:.2f} px (under 1 px needed)")
-        elif heldout.rms_px > limit:
+        elif held == USABLE:
             add(
                 USABLE,
                 f"views left out of the fit are off by {heldout.rms_px:.2f} px, "
