@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -25,6 +24,7 @@ from posedetector.errors import InputError
 from posedetector.io.calibration_files import (
     ROS,
     WRITE_FORMATS,
+    safe_name,
     save_calibration,
     save_npy_pair,
     write_atomic,
@@ -94,12 +94,6 @@ def pattern_flags(spec: PatternSpec) -> str:
             " --legacy" if spec.legacy else ""
         )
     return s
-
-
-def safe_name(text: str) -> str:
-    """A camera name usable as a file name: letters, digits, '_', '-', '.'."""
-    name = re.sub(r"[^A-Za-z0-9_.-]+", "_", text.strip()).strip("._")
-    return name or "camera"
 
 
 def stderr_progress(stage: str, done: int, total: int) -> None:

@@ -620,3 +620,9 @@ def calibration_to_summary(model: CameraModel) -> dict[str, Any]:
         "dist": [float(v) for v in model.dist_coeffs],
         "source_file": model.source_file,
     }
+
+
+def safe_name(text: str) -> str:
+    """A camera name usable as a file name: letters, digits, '_', '-', '.'."""
+    name = re.sub(r"[^A-Za-z0-9_.-]+", "_", text.strip()).strip("._")
+    return name or "camera"
