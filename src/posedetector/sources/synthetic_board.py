@@ -4,11 +4,13 @@ Shows a chessboard or ChArUco board (:class:`~posedetector.sim.boards.WavingBoar
 synthetic camera, so ``posedetector capture`` works on a machine without a camera; ``hints`` carry
 the exact camera, and every frame's ``truth`` is a :class:`~posedetector.sim.boards.BoardTruth`.
 Frames render only when their image is first read, so a consumer that skips frames (capture's
-``--every``) does not pay for them.
+``--every``) does not pay for them. :class:`WavingBoardSource` is the synthetic camera showing a given
+board, timed by another source (the Calibrate screen's live picture).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Iterator
 
 import numpy as np
@@ -18,7 +20,7 @@ from posedetector.io.settings import CameraSettings
 from posedetector.sim.boards import BoardTarget, WavingBoard
 from posedetector.sim.scene import default_camera
 from posedetector.sim.targets import CharucoTarget, ChessboardTarget
-from posedetector.sources.base import Frame, RenderedSource, SceneHints, SourceInfo
+from posedetector.sources.base import Frame, FrameSource, RenderedSource, SceneHints, SourceInfo
 
 PREFIX = "synthetic-board"
 
@@ -103,3 +105,50 @@ class SyntheticBoardSource(RenderedSource):
     def frames(self) -> Iterator[Frame]:
         for index, t in self._paced(self.scene.fps, bool(self.settings.realtime)):
             yield _LazyFrame(lambda i=index: self.scene.render(i)[0], index, t, self.scene.truth(index))
+
+
+class WavingBoardSource(FrameSource):
+    """The synthetic camera ``camera`` (``synthetic`` or ``synthetic:SEED``) showing ``target``, waved.
+
+    The board is :class:`SyntheticBoardSource`'s (the camera's exact model at the chosen size, default
+    640x480 at 30 fps). Its timing comes from ``factory``'s source for ``camera``, opened at
+    :data:`CLOCK_SIZE` so that rendering it costs nothing: that source decides the frame rate and when
+    the frames end, and each of its frames shows the board at its timestamp (no ``truth``).
+    """
+
+    CLOCK_SIZE = (16, 16)
+
+    def __init__(
+        self, camera: CameraSettings, target: BoardTarget, factory: Callable[[CameraSettings], FrameSource]
+    ) -> None:
+        seed = camera.source.split(":", 1)[1] if ":" in camera.source else "0"
+        board_camera = CameraSettings(
+            f"{PREFIX}:{seed}", camera.width or 640, camera.height or 480, camera.fps or 30.0
+        )
+        self.board = SyntheticBoardSource(board_camera, target)
+        self.hints = self.board.hints
+        w, h = self.CLOCK_SIZE
+        self.clock = factory(dataclasses.replace(camera, width=w, height=h))
+        self._info: SourceInfo | None = None
+
+    def open(self) -> SourceInfo:
+        clock = self.clock.open()
+        board = self.board.open()
+        self._info = dataclasses.replace(board, fps=clock.fps or board.fps)
+        return self._info
+
+    @property
+    def info(self) -> SourceInfo:
+        return self._info or self.board.info
+
+    def frames(self) -> Iterator[Frame]:
+        scene = self.board.scene
+        for f in self.clock.frames():
+            board_index = round(f.timestamp_s * scene.fps)
+            yield _LazyFrame(lambda i=board_index: scene.render(i)[0], f.index, f.timestamp_s, None)
+
+    def close(self) -> None:
+        try:
+            self.clock.close()
+        finally:
+            self.board.close()
