@@ -4,6 +4,8 @@ report, save; and calibrate from a folder of views captured before."""
 from __future__ import annotations
 
 import asyncio
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -175,3 +177,15 @@ def test_calibrate_from_a_folder_registers_it_for_the_camera(settings_path: Path
     backups = [p for p in first.parent.glob("bench.*.yaml")]
     assert len(backups) == 1 and "# edited" in backups[0].read_text()
     assert log.open_now() == 0
+
+
+def test_the_calibrate_screen_imports_no_command() -> None:
+    """The screen and its widgets stand on the core and the app layer, never on the CLI's commands."""
+    code = (
+        "import sys\n"
+        "import posedetector.tui.screens.calibrate\n"
+        "print(','.join(sorted(m for m in sys.modules if m.startswith('posedetector.commands'))))\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip() == "", f"the calibrate screen imports {p.stdout.strip()}"
