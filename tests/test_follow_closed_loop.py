@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from follow_doubles import GeometricPipeline
 from posedetector.io.settings import TagSettings
 from posedetector.pantilt import AxisCalibration, ControllerConfig, FollowController, FollowState, make_driver
 from posedetector.pantilt.controller import Observation
@@ -18,7 +19,6 @@ from posedetector.pantilt.sim.device import SimClock
 from posedetector.pipeline import PosePipeline
 from posedetector.sim.pantilt_scene import (
     BearingPath,
-    GeometricPipeline,
     MountMechanics,
     PanTiltCameraSource,
     PanTiltScene,

@@ -9,10 +9,6 @@ Each frame is rendered from the angles *read back from the driver* (Maestro: get
 protocol: ``?``), passed through the servo horn's mechanics (first-order lag and top speed: the
 read-back is the pulse, not the shaft). The loop therefore closes the same way with a simulated
 board, a board on a pty, or real hardware on the desk.
-
-:class:`GeometricPipeline` is an honest fast path for long runs: it projects the true corners
-through the same camera model, adds corner noise and solves the pose with the same solver,
-skipping only the pixels and the detector.
 """
 
 from __future__ import annotations
@@ -25,11 +21,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from posedetector.geometry.camera_model import CameraModel
-from posedetector.geometry.transforms import matrix_to_rvec, rot_x, rot_y, rvec_to_matrix
+from posedetector.geometry.transforms import matrix_to_rvec, rot_x, rot_y
 from posedetector.pantilt.dynamics import ServoHorn
 from posedetector.pantilt.sim.device import SimClock
-from posedetector.pipeline import FrameResult
-from posedetector.pose.single import MarkerPose, marker_object_points, solve_marker_pose
 from posedetector.sim.effects import Effects, apply_camera, lighting_field, to_uint8
 from posedetector.sim.renderer import Placement, Renderer
 from posedetector.sim.scene import FACING_CAMERA
@@ -228,7 +222,7 @@ class PanTiltCameraSource(RenderedSource):
     With ``clock`` (a :class:`SimClock` shared with a simulated board) time is simulated: frame k
     is at k/fps and nothing waits; with ``realtime`` frames are paced at the scene's fps and
     stamped with the wall-clock time they were taken at, for real or pty boards.
-    ``render=False`` gives empty images for the :class:`GeometricPipeline`.
+    ``render=False`` gives empty images (for a processor that reads the frames' ``truth``).
     """
 
     reads_pantilt = True
@@ -284,55 +278,3 @@ class PanTiltCameraSource(RenderedSource):
             image = self.scene.render(index, markers) if self.render else np.zeros((0, 0), np.uint8)
             yield Frame(image, index, t, truth=MountTruth(markers, shaft, pulses))
             index += 1
-
-
-class GeometricPipeline:
-    """Poses from projected true corners plus noise, through the real solver: no pixels, no detector.
-
-    A marker counts as seen when all four corners fall inside the image with a margin and its
-    side spans at least ``min_side_px``; corners get Gaussian noise of ``noise_px``.
-    """
-
-    def __init__(
-        self,
-        camera: CameraModel,
-        dictionary: str,
-        side_mm: float,
-        noise_px: float = 0.05,
-        margin_px: float = 3.0,
-        min_side_px: float = 12.0,
-        seed: int = 0,
-    ) -> None:
-        self.camera = camera
-        self.dictionary = dictionary
-        self.side_mm = side_mm
-        self.noise_px = noise_px
-        self.margin_px = margin_px
-        self.min_side_px = min_side_px
-        self._rng = np.random.default_rng(seed)
-
-    def process(self, frame: Frame) -> FrameResult:
-        t0 = time.perf_counter()
-        truth: MountTruth = frame.truth
-        poses = []
-        obj = marker_object_points(self.side_mm)
-        w, h = self.camera.image_size
-        for marker_id, (rvec, tvec) in sorted(truth.markers.items()):
-            r = rvec_to_matrix(rvec)
-            if np.any((obj @ r.T + tvec)[:, 2] <= 1.0):
-                continue
-            px = self.camera.project(obj, rvec, tvec)
-            m = self.margin_px
-            if (
-                np.any(px[:, 0] < m)
-                or np.any(px[:, 0] > w - 1 - m)
-                or np.any(px[:, 1] < m)
-                or np.any(px[:, 1] > h - 1 - m)
-            ):
-                continue
-            if np.min(np.linalg.norm(px - np.roll(px, 1, axis=0), axis=1)) < self.min_side_px:
-                continue
-            px = px + self._rng.normal(0.0, self.noise_px, px.shape)
-            rv, tv, err = solve_marker_pose(px, self.side_mm, self.camera)
-            poses.append(MarkerPose(marker_id, self.dictionary, self.side_mm, px, rv, tv, err))
-        return FrameResult(frame, poses, (time.perf_counter() - t0) * 1000.0)
