@@ -1,35 +1,42 @@
-"""The Follow screen's pan-tilt run as a frame source: connect, follow, stop the servos safely (no Textual).
+"""The follow session (eye-in-hand) of ``posedetector follow`` and of the TUI's Follow screen (no Textual).
 
-:class:`FollowSource` wraps the wiring of ``posedetector follow`` (``commands/follow.py``): the driver from
-:func:`~posedetector.pantilt.make_driver`, the synthetic camera riding the pan-tilt
-(:class:`~posedetector.sim.pantilt_scene.PanTiltCameraSource`, sharing simulated time with a simulated
-board) or a real camera, the pose pipeline and :class:`~posedetector.follow.FollowLoop`. The screen's
-frame grabber thread owns it: ``open`` connects to the board and the camera, ``frames`` runs the loop and
-yields one :class:`FollowFrame` per step, ``close`` leaves the servos safe (homing, as ``--on-exit home``)
-and closes the port and the camera. So every serial exchange happens in that one thread, never in the UI.
+:class:`FollowSession` is one run: the driver from :func:`~posedetector.pantilt.make_driver`, the camera
+(the synthetic camera riding the pan-tilt, :class:`~posedetector.sim.pantilt_scene.PanTiltCameraSource`,
+which shares simulated time with a simulated board; or a real one from the caller's factory), the pose
+pipeline and :class:`~posedetector.pantilt.follow_loop.FollowLoop`. :meth:`~FollowSession.open` connects
+to the board and opens the camera, :meth:`~FollowSession.steps` runs the loop (one
+:class:`~posedetector.pantilt.follow_loop.FollowStep` per frame; ``to_json()`` is its JSON line),
+:meth:`~FollowSession.stop` leaves the servos safe and :meth:`~FollowSession.close` closes the port and
+the camera. :class:`FollowSource` is the same run as a frame source (the TUI's frame grabber).
 
-The exception is the stop (:meth:`PanTiltSession.stop`: Space, leaving the screen, quitting), which must
-work even while the loop thread is busy: it first marks the session halted, so the loop can send no
-further motion command (:class:`GuardedPanTilt` refuses them), then takes the driver's lock (held by the
-loop thread for one exchange at most) and sends the stop itself. If the lock does not come within
-``STOP_WAIT_S`` (a board timing out), the loop thread sends it as soon as its exchange ends.
+The guarded stop. The loop reaches the servos only through :class:`GuardedPanTilt`: one exchange with the
+board at a time (the session's lock), and once a stop was asked for, no motion command passes it. The stop
+itself (the exit action: home at the home rate, relax or hold) is sent under the lock: at once when no
+exchange is under way, else by the thread of that exchange as soon as it ends (within ``STOP_WAIT_S`` for
+:meth:`~FollowSession.stop`, else by that thread). :func:`sigint_stops` makes Ctrl+C such a request.
 """
 
 from __future__ import annotations
 
+import math
+import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
-from typing import Any
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any, TextIO
 
+from posedetector.errors import PoseDetectorError
 from posedetector.geometry.camera_model import CameraModel
-from posedetector.io.settings import CameraSettings
-from posedetector.io.settings_file import Settings
-from posedetector.pantilt import make_driver
+from posedetector.io.settings import CameraSettings, TagSettings
+from posedetector.io.settings_file import PanTiltSettings
+from posedetector.markers.detector import Refinement
+from posedetector.pantilt import PROTOCOLS, make_driver
 from posedetector.pantilt.axes import AxisCalibration, default_pan, default_tilt
 from posedetector.pantilt.base import PanTilt
-from posedetector.pantilt.controller import ControllerConfig, FollowController
+from posedetector.pantilt.controller import ControllerConfig, FollowController, FollowState
 from posedetector.pantilt.errors import PanTiltError
 from posedetector.pantilt.follow_loop import ExitAction, FollowLoop, FollowStep, safe_stop
 from posedetector.pantilt.sim.device import SimClock
@@ -38,18 +45,15 @@ from posedetector.sim.pantilt_scene import PanTiltCameraSource, PanTiltScene, fo
 from posedetector.sources.base import Frame, FrameSource, SourceInfo
 
 STOP_WAIT_S = 1.0
-"""How long a stop waits for the loop thread's exchange with the board before leaving it to that thread."""
-SIM_LATENCY_FRAMES = 2
-"""As ``posedetector follow --sim-latency-frames``: the synthetic camera detects faster than a real one."""
-CAPTURE_LATENCY_S = 0.030
-"""As ``posedetector follow --capture-latency-ms``: exposure to frame arrival for a real camera."""
-REFINE = "subpix"
-"""As ``posedetector follow --refine``."""
+"""How long :meth:`FollowSession.stop` waits for an exchange with the board before leaving the stop to it."""
 
 SIMULATED_PORTS = (
     ("sim://maestro", "simulated pan-tilt (sim://maestro)"),
     ("sim://line", "simulated line board (sim://line)"),
 )
+
+PoseSetup = Callable[[FrameSource, SourceInfo], tuple[CameraModel, TagSettings, str]]
+"""(open camera, its mode) -> its camera model, the markers to find, and a line saying which."""
 
 
 def protocol_of(url: str) -> str | None:
@@ -65,14 +69,16 @@ class Halted(Exception):
 
 
 class GuardedPanTilt:
-    """The driver behind a lock, refusing motion once the session is halted (what the loop is given).
+    """The driver behind the session's lock, refusing motion once a stop was asked for (what the loop drives).
 
-    Reads (``position``) and everything else pass through, one caller at a time.
+    Reads (``position``) and everything else pass through, one caller at a time. After each call the
+    stop asked for meanwhile, if any, is sent before the lock is let go. Raises :class:`Halted` instead of
+    a motion command.
     """
 
     MOTION = frozenset({"move", "home", "set_motion_limits", "device_home"})
 
-    def __init__(self, driver: PanTilt, session: PanTiltSession) -> None:
+    def __init__(self, driver: PanTilt, session: FollowSession) -> None:
         self._driver = driver
         self._session = session
 
@@ -85,10 +91,13 @@ class GuardedPanTilt:
         def call(*args: Any, **kwargs: Any) -> Any:
             with session.lock:
                 if session.halted and name in self.MOTION:
+                    session._run_pending_stop()
                     raise Halted
+                session._exchanges += 1
                 try:
                     return attr(*args, **kwargs)
                 finally:
+                    session._exchanges -= 1
                     session._run_pending_stop()
 
         return call
@@ -96,42 +105,83 @@ class GuardedPanTilt:
 
 @dataclass(frozen=True)
 class FollowConfig:
-    """What the Follow screen's form and settings chose."""
+    """One follow run: the board, the camera, the controller and what the servos do when it ends."""
 
     port: str
+    """Serial port, ``socket://HOST:PORT``, or a simulated board (``sim://maestro``, ``sim://line``)."""
     protocol: str
-    baud: int | None
-    target_mm: tuple[float, float, float]
     camera: CameraSettings
-    settings: Settings
-    """For the calibration of a real camera and the markers to follow."""
+    """The camera to open (its mode also sizes the synthetic camera)."""
+    synthetic_seed: int | None = None
+    """Not None: the synthetic camera riding the pan-tilt, its scene seeded so; None: ``camera``."""
+    baud: int | None = None
+    pan: AxisCalibration = field(default_factory=default_pan)
+    tilt: AxisCalibration = field(default_factory=default_tilt)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    refine: Refinement = "subpix"
+    follow_id: int | None = None
+    """The marker to follow; None: the first one seen."""
+    banner_timeout_s: float = 3.5
+    """Line protocol: how long to wait for the board's banner after opening (s)."""
+    sim_latency_frames: int = 2
+    """Frames of pipeline delay simulated for the synthetic camera (it detects faster than a real one)."""
+    capture_latency_s: float = 0.030
+    """A real camera's exposure to frame arrival (s)."""
+    relax_when_idle: bool = False
+    realtime: bool | None = None
+    """The synthetic camera on the wall clock; None: exactly when the board is not simulated."""
+    pace_simulated: bool = False
+    """Simulated time still shown at the frame rate (to be watched)."""
+    exit_action: ExitAction = "home"
 
 
-class PanTiltSession:
-    """One connection to the pan-tilt unit while the Follow screen follows, and how it was stopped."""
+class FollowSession:
+    """One follow run and how it was stopped (see the module docstring).
 
-    def __init__(self, config: FollowConfig) -> None:
+    ``camera_source`` builds a real camera (not the synthetic one) from its settings; ``pose_setup`` gives
+    the camera model and markers for the open camera. Building the session builds the driver (raises
+    :class:`~posedetector.pantilt.errors.PanTiltConfigError`); nothing is opened before :meth:`open`.
+    """
+
+    def __init__(
+        self,
+        config: FollowConfig,
+        camera_source: Callable[[CameraSettings], FrameSource],
+        pose_setup: PoseSetup,
+    ) -> None:
         self.config = config
-        self.pan: AxisCalibration = default_pan()
-        self.tilt: AxisCalibration = default_tilt()
-        x, y, z = config.target_mm
-        self.controller_config = ControllerConfig(target_x_mm=x, target_y_mm=y, target_z_mm=z)
+        self._camera_source = camera_source
+        self._pose_setup = pose_setup
         extra: dict[str, float] = {}
         if config.protocol == "line":
-            # As posedetector follow's --banner-timeout 3.5: listen for the reset banner, then ask HELLO.
-            extra = {"banner_wait_s": 0.7 * 3.5, "hello_wait_s": 0.3 * 3.5}
+            # Listen first (an AVR board resets when the port opens), then ask once with HELLO.
+            extra = {
+                "banner_wait_s": 0.7 * config.banner_timeout_s,
+                "hello_wait_s": 0.3 * config.banner_timeout_s,
+            }
         self.driver = make_driver(
-            config.protocol, config.port, self.pan, self.tilt, baudrate=config.baud, **extra
+            config.protocol, config.port, config.pan, config.tilt, baudrate=config.baud, **extra
         )
         self.guarded = GuardedPanTilt(self.driver, self)
         self.lock = threading.RLock()
         self.halted = False
+        """A stop was asked for (or a fault ended the run): no motion command passes any more."""
+        self.started = False
+        """The loop began commanding the servos."""
         self.stopped: str | None = None
         """What was done for the servos once stopped ("servos homing", ...); None while following."""
         self.fault: str | None = None
         self.device: Any = None
         """The simulated board behind a ``sim://`` port (kept after the port closes, for tests)."""
+        self.source: FrameSource | None = None
+        self.info: SourceInfo | None = None
+        self.camera_model: CameraModel | None = None
+        self.detail = ""
+        """Which calibration and markers (from ``pose_setup``)."""
+        self.loop: FollowLoop | None = None
         self._pending: ExitAction | None = None
+        self._exchanges = 0
+        self._pace_fps: float | None = None
 
     @property
     def moved(self) -> bool:
@@ -139,18 +189,100 @@ class PanTiltSession:
         return self.driver.commanded_deg is not None
 
     @property
-    def home_rate_dps(self) -> float:
-        return self.controller_config.home_rate_dps
+    def exchanging(self) -> bool:
+        """An exchange with the board (a command, a read, the stop) is under way."""
+        return self._exchanges > 0
 
-    def open(self) -> None:
+    # -- the run ---------------------------------------------------------------------------------
+    def open(self) -> SourceInfo:
+        """Connect to the board, open the camera, build the pipeline and the loop; returns the camera's mode.
+
+        Raises :class:`Halted` if already stopped, :class:`PanTiltError` for the board, the camera's and
+        the calibration's errors; on any error the session is closed.
+        """
         with self.lock:
             if self.halted:
                 raise Halted
             self.driver.open()
             self.device = self.driver.simulator
+        try:
+            c = self.config
+            riding = c.synthetic_seed is not None
+            self.source = self._riding_camera() if riding else self._camera_source(c.camera)
+            self.source.open()
+            info = self.source.info
+            self.camera_model, tags, self.detail = self._pose_setup(self.source, info)
+            self.loop = FollowLoop(
+                self.source,
+                PosePipeline(self.camera_model, tags, c.refine),
+                self.guarded,  # type: ignore[arg-type]
+                FollowController(c.controller, c.pan, c.tilt),
+                follow_id=c.follow_id,
+                latency_frames=c.sim_latency_frames if riding else 0,
+                # The synthetic camera "exposes" when it reads the angles back, just before it renders.
+                capture_latency_s=0.0 if riding else c.capture_latency_s,
+                relax_when_idle=c.relax_when_idle,
+            )
+            self.info = info
+        except BaseException:
+            self.close()
+            raise
+        return info
 
-    def stop(self, action: ExitAction = "home") -> str:
-        """Stop following now and leave the servos safe (any thread; idempotent). Returns what was done."""
+    def _riding_camera(self) -> PanTiltCameraSource:
+        cam = self.config.camera
+        width, height = (cam.width, cam.height) if cam.width and cam.height else (640, 480)
+        fps = cam.fps or 30.0
+        scene = PanTiltScene(follow_camera(width, height), fps=fps, seed=self.config.synthetic_seed or 0)
+        clock = None
+        if self.device is not None:
+            # A simulated board shares the scene's simulated time: no waiting, the same result every run.
+            clock = SimClock()
+            self.device.clock = clock
+            if self.config.pace_simulated:
+                self._pace_fps = fps
+        # A board on the wall clock (real or on a pty) must see the frames at the real frame rate.
+        realtime = self.device is None if self.config.realtime is None else self.config.realtime
+        return PanTiltCameraSource(scene, self.guarded.position, clock=clock, realtime=realtime)
+
+    def steps(self, max_frames: int | None = None) -> Iterator[FollowStep]:
+        """Start the loop and yield its steps until ``max_frames``, the camera's end or a stop.
+
+        A fault of the board raises its :class:`PanTiltError` with what could still be done for the
+        servos appended (relaxed where the link works); one before the board answered, as it was.
+        """
+        loop = self.loop
+        assert loop is not None, "open() first"
+        try:
+            if self.halted:
+                return
+            self.started = True
+            start = time.monotonic()
+            loop.start()
+            for k, step in enumerate(loop.steps(max_frames)):
+                if self.halted:
+                    return
+                if self._pace_fps:
+                    delay = start + k / self._pace_fps - time.monotonic()
+                    if delay > 0:
+                        time.sleep(delay)
+                yield step
+        except Halted:
+            return
+        except PanTiltError as e:
+            if not self.driver.is_open:
+                raise
+            # The fault first, then what could still be done for the servos.
+            raise type(e)(f"{e}; {self.after_fault(e)}") from None
+
+    # -- stopping --------------------------------------------------------------------------------
+    def stop(self, action: ExitAction | None = None) -> str:
+        """Stop following now and leave the servos safe (any thread; idempotent); returns what was done.
+
+        ``action`` (default: the config's exit action) is done once the loop has begun commanding the
+        servos; before that nothing is sent.
+        """
+        action = action or self.config.exit_action
         self.halted = True  # from here on the loop cannot send a motion command
         if not self.lock.acquire(timeout=STOP_WAIT_S):
             self._pending = action  # the loop thread sends it when its exchange ends
@@ -160,14 +292,25 @@ class PanTiltSession:
         finally:
             self.lock.release()
 
+    def request_stop(self, action: ExitAction | None = None) -> None:
+        """Ask for the stop without waiting (a signal handler may call it): no motion command passes from
+        now on; the stop is sent when the exchange under way ends, else by :meth:`stop` or :meth:`close`."""
+        self.halted = True
+        if self.stopped is None:
+            self._pending = action or self.config.exit_action
+
     def _stop_locked(self, action: ExitAction) -> str:
         if self.stopped is None:
             if not self.driver.is_open:
                 self.stopped = "not connected" if not self.moved else "link closed: servos left as they were"
-            elif not self.moved and self.driver.relaxed:
+            elif not self.started:
                 self.stopped = "servos never moved"
             else:
-                self.stopped = safe_stop(self.driver, action, self.home_rate_dps)
+                self._exchanges += 1
+                try:
+                    self.stopped = safe_stop(self.driver, action, self.config.controller.home_rate_dps)
+                finally:
+                    self._exchanges -= 1
         self._pending = None
         return self.stopped
 
@@ -176,7 +319,7 @@ class PanTiltSession:
             self._stop_locked(self._pending)
 
     def after_fault(self, error: PanTiltError) -> str:
-        """Leave the servos as safe as the link allows after a fault (as ``posedetector follow``)."""
+        """Leave the servos as safe as the link allows after a fault (relax); returns what was done."""
         self.halted = True
         with self.lock:
             if not error.link_ok or not self.driver.is_open:
@@ -186,14 +329,136 @@ class PanTiltSession:
             self.fault = str(error)
             if self.stopped is None:
                 self.stopped = what
+            self._pending = None
             return what
 
     def close(self) -> None:
-        """Stop (homing, unless already stopped) and close the port."""
-        with self.lock:
-            if self.stopped is None and self.driver.is_open:
-                self._stop_locked("home")
-            self.driver.close()
+        """Stop (the exit action, unless already stopped), close the port, then the camera (idempotent)."""
+        self.halted = True
+        try:
+            with self.lock:
+                if self.stopped is None and self.driver.is_open:
+                    self._stop_locked(self.config.exit_action)
+                self.driver.close()
+        finally:
+            source, self.source = self.source, None
+            if source is not None:
+                source.close()
+
+
+@contextmanager
+def sigint_stops(session: FollowSession) -> Iterator[None]:
+    """While inside (main thread), Ctrl+C asks ``session`` to stop (:meth:`FollowSession.request_stop`).
+
+    During an exchange with the board that exchange ends first; the stop follows it and the loop's next
+    motion command ends the run (:class:`Halted`). Anywhere else Ctrl+C also raises
+    :class:`KeyboardInterrupt`, so a wait (the banner, the camera, the frame rate) ends at once.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: object) -> None:
+        session.request_stop()
+        if not session.exchanging:
+            raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+# -- the Follow screen's form ----------------------------------------------------------------------
+
+OTHER_PORT = "__other__"
+"""The port choice "any other port or URL" (typed in)."""
+
+
+def serial_ports() -> list[tuple[str, str]]:
+    """(device, description) of the serial ports pyserial finds, by device name."""
+    import serial.tools.list_ports
+
+    found = []
+    for p in serial.tools.list_ports.comports():
+        desc = p.description if p.description and p.description != "n/a" else ""
+        found.append((p.device, desc))
+    return sorted(found)
+
+
+def port_options(ports: list[tuple[str, str]], saved: str) -> list[tuple[str, str]]:
+    """(label, value) of the port choices: the simulated boards, ``ports``, the saved port, any other."""
+    options = [(label, url) for url, label in SIMULATED_PORTS]
+    devices = {d for d, _ in ports}
+    for device, desc in ports:
+        options.append((f"{device} · {desc}" if desc else device, device))
+    if "://" not in saved and saved not in devices:
+        options.append((f"{saved} (not found now)", saved))
+    options.append(("Other port or URL ...", OTHER_PORT))
+    return options
+
+
+def read_follow_form(
+    targets: tuple[str, str, str], port: str, protocol: str, saved: PanTiltSettings
+) -> tuple[PanTiltSettings, str]:
+    """The form's target texts (mm), port and protocol choice as pan-tilt settings and the protocol.
+
+    A ``sim://`` port implies its protocol; the saved baud rate stays for the same protocol. Raises
+    :class:`~posedetector.errors.PoseDetectorError` saying which field is wrong.
+    """
+    values = []
+    for axis, text in zip("XYZ", targets, strict=True):
+        try:
+            v = float(text.strip())
+        except ValueError:
+            raise PoseDetectorError(f"Target {axis}: give a number of mm (e.g. 0)") from None
+        if not math.isfinite(v):
+            raise PoseDetectorError(f"Target {axis}: give a number of mm")
+        values.append(v)
+    if values[2] <= 0:
+        raise PoseDetectorError("Target Z: the distance must be positive (mm in front of the camera)")
+    if not port:
+        raise PoseDetectorError("Port: type the board's port (e.g. /dev/ttyUSB0) or choose one")
+    protocol = protocol_of(port) or protocol
+    if protocol not in PROTOCOLS:
+        raise PoseDetectorError(f"Port {port}: a simulated board is sim://maestro or sim://line")
+    baud = saved.baud if saved.protocol == protocol else PROTOCOLS[protocol].default_baud
+    return PanTiltSettings(port, protocol, baud, (values[0], values[1], values[2])), protocol
+
+
+def screen_config(pantilt: PanTiltSettings, protocol: str, camera: CameraSettings) -> FollowConfig:
+    """The Follow screen's run: default axes and gains, homing on every stop, frames paced to be watched."""
+    source = camera.source.strip()
+    seed = None
+    if source.startswith("synthetic"):
+        seed = int(source.split(":", 1)[1]) if ":" in source else 0
+    x, y, z = pantilt.target_offset_mm
+    return FollowConfig(
+        pantilt.port,
+        protocol,
+        camera,
+        synthetic_seed=seed,
+        baud=pantilt.baud,
+        controller=ControllerConfig(target_x_mm=x, target_y_mm=y, target_z_mm=z),
+        pace_simulated=True,
+    )
+
+
+STATE_WORDS = {
+    FollowState.TRACK: "following marker {id}",
+    FollowState.HOLD: "marker lost: holding still",
+    FollowState.HOME: "marker lost: going home",
+    FollowState.IDLE: "waiting for a marker",
+}
+
+
+def degrees(value: float | None) -> str:
+    """An angle read back (deg), or "relaxed" for an axis without pulses."""
+    return "relaxed" if value is None else f"{value:+7.2f}°"
+
+
+# -- the TUI's view of the run ---------------------------------------------------------------------
 
 
 @dataclass
@@ -204,107 +469,62 @@ class FollowFrame(Frame):
 
 
 class FollowSource(FrameSource):
-    """The follow loop as a frame source (see the module docstring), run by the screen's frame grabber."""
+    """A session as a frame source: ``open`` opens it, ``frames`` runs its steps, ``close`` closes it.
 
-    def __init__(
-        self,
-        session: PanTiltSession,
-        camera_source: Callable[[CameraSettings], FrameSource],
-        camera_and_tags: Callable[..., tuple[CameraModel, Any, str]],
-    ) -> None:
+    So a frame grabber thread does every serial exchange; only :meth:`FollowSession.stop` comes from
+    elsewhere.
+    """
+
+    def __init__(self, session: FollowSession) -> None:
         self.session = session
-        self._make_camera_source = camera_source
-        self._camera_and_tags = camera_and_tags
-        self.inner: FrameSource | None = None
-        self.loop: FollowLoop | None = None
-        self.camera_model: CameraModel | None = None
-        self.detail = ""
-        self.synthetic = session.config.camera.source.strip().startswith("synthetic")
-        self._pace_fps: float | None = None
-        self._info: SourceInfo | None = None
 
-    # -- FrameSource -----------------------------------------------------------------------------
     def open(self) -> SourceInfo:
-        session = self.session
-        cam = session.config.camera
-        session.open()
-        try:
-            if self.synthetic:
-                width, height = (cam.width, cam.height) if cam.width and cam.height else (640, 480)
-                seed = 0
-                if ":" in cam.source:
-                    seed = int(cam.source.split(":", 1)[1])
-                fps = cam.fps or 30.0
-                scene = PanTiltScene(follow_camera(width, height), fps=fps, seed=seed)
-                clock = None
-                if session.device is not None:
-                    # A simulated board shares the scene's simulated time (as posedetector follow); here
-                    # the frames are also paced at the frame rate, to be watched.
-                    clock = SimClock()
-                    session.device.clock = clock
-                    self._pace_fps = fps
-                self.inner = PanTiltCameraSource(
-                    scene, session.guarded.position, clock=clock, realtime=session.device is None
-                )
-            else:
-                self.inner = self._make_camera_source(cam)
-            self.inner.open()
-            info = self.inner.info
-            model, tags, detail = self._camera_and_tags(session.config.settings, cam, self.inner, info)
-            self.camera_model, self.detail = model, detail
-            pipeline = PosePipeline(model, tags, REFINE)
-            self.loop = FollowLoop(
-                self.inner,
-                pipeline,
-                session.guarded,  # type: ignore[arg-type]
-                FollowController(session.controller_config, session.pan, session.tilt),
-                latency_frames=SIM_LATENCY_FRAMES if isinstance(self.inner, PanTiltCameraSource) else 0,
-                # The synthetic camera "exposes" when it reads the angles back, just before it renders.
-                capture_latency_s=0.0 if self.synthetic else CAPTURE_LATENCY_S,
-            )
-            self._info = info
-        except BaseException:
-            self._close_all()
-            raise
-        return info
+        return self.session.open()
 
     @property
     def info(self) -> SourceInfo:
-        assert self._info is not None, "open() first"
-        return self._info
+        assert self.session.info is not None, "open() first"
+        return self.session.info
 
     def frames(self) -> Iterator[Frame]:
-        loop, session = self.loop, self.session
-        assert loop is not None, "open() first"
-        start = time.monotonic()
-        try:
-            if session.halted:
-                return
-            loop.start()
-            for k, step in enumerate(loop.steps()):
-                if session.halted:
-                    return
-                if self._pace_fps:
-                    delay = start + k / self._pace_fps - time.monotonic()
-                    if delay > 0:
-                        time.sleep(delay)
-                f = step.result.frame
-                yield FollowFrame(f.image, f.index, f.timestamp_s, f.name, f.truth, step)
-        except Halted:
-            return
-        except PanTiltError as e:
-            if not self.session.driver.is_open:
-                raise
-            # The fault first, then what could still be done for the servos (as posedetector follow).
-            raise type(e)(f"{e}; {session.after_fault(e)}") from None
+        for step in self.session.steps():
+            f = step.result.frame
+            yield FollowFrame(f.image, f.index, f.timestamp_s, f.name, f.truth, step)
 
     def close(self) -> None:
-        self._close_all()
+        self.session.close()
 
-    def _close_all(self) -> None:
-        try:
-            self.session.close()
-        finally:
-            inner, self.inner = self.inner, None
-            if inner is not None:
-                inner.close()
+
+# -- the CLI's view of the run ---------------------------------------------------------------------
+
+
+class FollowConsole:
+    """One status line per step, redrawn in place on a terminal (a line per second otherwise)."""
+
+    def __init__(self, stream: TextIO | None = None, title: str = "") -> None:
+        self.stream = stream or sys.stdout
+        self.title = title
+        self.tty = self.stream.isatty()
+        self._last = -1.0
+
+    def __call__(self, step: FollowStep) -> None:
+        f = step.result.frame
+        if not self.tty and f.timestamp_s - self._last < 1.0 and self._last >= 0:
+            return
+        self._last = f.timestamp_s
+        pan, tilt = step.pantilt_deg
+        pos = "relaxed" if pan is None or tilt is None else f"pan {pan:+7.2f} tilt {tilt:+7.2f} deg"
+        err = step.output.bearing_error_deg
+        e = "no marker" if err is None else f"bearing error {err[0]:+6.2f} {err[1]:+6.2f} deg"
+        d = step.output.distance_error_mm
+        dist = "" if d is None else f"  distance error {d:+7.1f} mm"
+        line = (
+            f"{self.title}  frame {f.index}  t={f.timestamp_s:7.2f}s  {step.output.state.value.upper():5s}  "
+            f"{pos}  {e}{dist}  (Ctrl+C stops)"
+        )
+        self.stream.write(("\r\x1b[K" + line) if self.tty else line + "\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.tty:
+            self.stream.write("\n")

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import TextIO
 
+from posedetector.app.follow_session import FollowConfig, FollowConsole, FollowSession, sigint_stops
 from posedetector.app.sinks import JsonlSink
 from posedetector.commands.common import (
     add_source_args,
@@ -15,17 +15,15 @@ from posedetector.commands.common import (
     tag_settings,
 )
 from posedetector.errors import InputError
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.io.settings import TagSettings
 from posedetector.markers.detector import REFINEMENTS
-from posedetector.pantilt import PROTOCOLS, make_driver
+from posedetector.pantilt import PROTOCOLS
 from posedetector.pantilt.axes import AxisCalibration
-from posedetector.pantilt.base import PanTilt
-from posedetector.pantilt.controller import ControllerConfig, FollowController
+from posedetector.pantilt.controller import ControllerConfig
 from posedetector.pantilt.errors import PanTiltConfigError, PanTiltError
-from posedetector.pantilt.follow_loop import FollowLoop, FollowStep, safe_stop
-from posedetector.pantilt.sim.device import SimClock
-from posedetector.pipeline import PosePipeline
-from posedetector.sim.pantilt_scene import PanTiltCameraSource, PanTiltScene, follow_camera
 from posedetector.sources import FrameSource, make_source
+from posedetector.sources.base import SourceInfo
 
 ORDER = 30
 
@@ -126,38 +124,6 @@ def _axis(args: argparse.Namespace, name: str) -> AxisCalibration:
     return AxisCalibration(name=name, **kwargs)
 
 
-class FollowConsole:
-    """One status line, redrawn in place on a terminal (a line per second otherwise)."""
-
-    def __init__(self, stream: TextIO | None = None, title: str = "") -> None:
-        self.stream = stream or sys.stdout
-        self.title = title
-        self.tty = self.stream.isatty()
-        self._last = -1.0
-
-    def __call__(self, step: FollowStep) -> None:
-        f = step.result.frame
-        if not self.tty and f.timestamp_s - self._last < 1.0 and self._last >= 0:
-            return
-        self._last = f.timestamp_s
-        pan, tilt = step.pantilt_deg
-        pos = "relaxed" if pan is None or tilt is None else f"pan {pan:+7.2f} tilt {tilt:+7.2f} deg"
-        err = step.output.bearing_error_deg
-        e = "no marker" if err is None else f"bearing error {err[0]:+6.2f} {err[1]:+6.2f} deg"
-        d = step.output.distance_error_mm
-        dist = "" if d is None else f"  distance error {d:+7.1f} mm"
-        line = (
-            f"{self.title}  frame {f.index}  t={f.timestamp_s:7.2f}s  {step.output.state.value.upper():5s}  "
-            f"{pos}  {e}{dist}  (Ctrl+C stops)"
-        )
-        self.stream.write(("\r\x1b[K" + line) if self.tty else line + "\n")
-        self.stream.flush()
-
-    def close(self) -> None:
-        if self.tty:
-            self.stream.write("\n")
-
-
 def run(args: argparse.Namespace) -> int:
     if args.max_frames is not None and args.max_frames < 1:
         raise InputError(f"--max-frames {args.max_frames} must be at least 1")
@@ -172,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
         raise PanTiltConfigError(f"give --protocol maestro or --protocol line for {url}")
     if args.sim_latency_frames < 0:
         raise InputError("--sim-latency-frames must be >= 0")
-    config = ControllerConfig(
+    controller = ControllerConfig(
         gain=args.gain,
         rate_dps=args.rate,
         accel_dps2=args.accel,
@@ -183,33 +149,38 @@ def run(args: argparse.Namespace) -> int:
         target_z_mm=args.target_z,
     )
     pan, tilt = _axis(args, "pan"), _axis(args, "tilt")
-    extra = {}
-    if protocol == "line":
-        if args.banner_timeout <= 0:
-            raise InputError("--banner-timeout must be positive")
-        # Listen first (an AVR board resets when the port opens), then ask once with HELLO.
-        extra = {"banner_wait_s": 0.7 * args.banner_timeout, "hello_wait_s": 0.3 * args.banner_timeout}
-    driver = make_driver(protocol, url, pan, tilt, baudrate=args.baud, **extra)
-    loop: FollowLoop | None = None
-    stopped = False
-    try:
-        driver.open()
-        source = _make_source(args, driver)
-        with source:
-            info = source.info
-            processor = _pipeline(args, source)
-            loop = FollowLoop(
-                source,
-                processor,
-                driver,
-                FollowController(config, pan, tilt),
-                follow_id=args.follow_id,
-                latency_frames=args.sim_latency_frames if isinstance(source, PanTiltCameraSource) else 0,
-                # The synthetic camera "exposes" when it reads the angles back, just before it renders.
-                capture_latency_s=0.0 if synthetic else args.capture_latency_ms / 1000.0,
-                relax_when_idle=args.relax_when_idle,
-            )
-            loop.start()
+    if protocol == "line" and args.banner_timeout <= 0:
+        raise InputError("--banner-timeout must be positive")
+    camera = camera_settings(args, realtime_default=args.jsonl is None)  # validates the mode flags
+    config = FollowConfig(
+        url,
+        protocol,
+        camera,
+        synthetic_seed=_synthetic_seed(args.source) if synthetic else None,
+        baud=args.baud,
+        pan=pan,
+        tilt=tilt,
+        controller=controller,
+        refine=args.refine,
+        follow_id=args.follow_id,
+        banner_timeout_s=args.banner_timeout,
+        sim_latency_frames=args.sim_latency_frames,
+        capture_latency_s=args.capture_latency_ms / 1000.0,
+        relax_when_idle=args.relax_when_idle,
+        realtime=args.realtime,
+        exit_action=args.on_exit,
+    )
+
+    def pose_setup(source: FrameSource, info: SourceInfo) -> tuple[CameraModel, TagSettings, str]:
+        hints = source.hints
+        tags = tag_settings(args, hints.dictionary, hints.marker_mm, hints.marker_sizes_mm)
+        return camera_model(args.calib, source), tags, ""
+
+    session = FollowSession(config, make_source, pose_setup)
+    interrupted = False
+    with sigint_stops(session):
+        try:
+            info = session.open()
             sink = JsonlSink(args.jsonl) if args.jsonl else FollowConsole(title=info.description)
             if args.jsonl and args.jsonl != "-":
                 print(
@@ -217,38 +188,26 @@ def run(args: argparse.Namespace) -> int:
                     file=sys.stderr,
                 )
             try:
-                for step in loop.steps(args.max_frames):
+                for step in session.steps(args.max_frames):
                     sink(step)
-            except KeyboardInterrupt:
-                stopped = True
             except PanTiltError:
-                raise  # handled below: the link itself may be gone
+                raise  # the session said what it could still do for the servos
             except Exception:
                 # Camera gone, reader gone, anything else: the servos still get --on-exit.
-                loop.stop(args.on_exit)
+                session.stop()
                 raise
             finally:
                 sink.close()
-            done = loop.stop(args.on_exit)
-    except PanTiltError as e:
-        if not driver.is_open:
-            raise  # never reached the board: there is nothing to say about the servos
-        # The fault first, then what could still be done for the servos.
-        raise type(e)(f"{e}; {_safe_after_fault(driver, e)}") from None
-    except KeyboardInterrupt:
-        stopped = True
-        done = loop.stop(args.on_exit) if loop else "servos left as they were"
-    finally:
-        driver.close()
-    if stopped:
+            interrupted = session.halted  # Ctrl+C during an exchange ended the loop
+            done = session.stop()
+        except KeyboardInterrupt:
+            interrupted = True
+            done = session.stop() if session.started else "servos left as they were"
+        finally:
+            session.close()
+    if interrupted:
         print(f"\nposedetector: stopped; {done}", file=sys.stderr)
     return 0
-
-
-def _safe_after_fault(driver: PanTilt, error: PanTiltError) -> str:
-    if not error.link_ok or not driver.is_open:
-        return "servos left as they were (no link)"
-    return safe_stop(driver, "relax", 0.0)
 
 
 def _is_synthetic(source: str) -> bool:
@@ -257,33 +216,10 @@ def _is_synthetic(source: str) -> bool:
     return spec == "synthetic" or spec.startswith("synthetic:")
 
 
-def _make_source(args: argparse.Namespace, driver: PanTilt) -> FrameSource:
-    settings = camera_settings(args, realtime_default=args.jsonl is None)  # validates the mode flags
-    if not _is_synthetic(args.source):
-        return make_source(settings)
-    width, height = (settings.width, settings.height) if settings.width else (640, 480)
-    seed = 0
-    if ":" in args.source:
-        try:
-            seed = int(args.source.split(":", 1)[1])
-        except ValueError:
-            raise InputError(
-                f"bad synthetic source {args.source!r}: use 'synthetic' or 'synthetic:SEED'"
-            ) from None
-    scene = PanTiltScene(follow_camera(width, height), fps=settings.fps or 30.0, seed=seed)
-    sim = driver.simulator
-    clock = None
-    if sim is not None:
-        # A simulated board shares the scene's simulated time: no waiting, the same result every run.
-        clock = SimClock()
-        sim.clock = clock
-    # A board on the wall clock (real or on a pty) must see the frames at the real frame rate.
-    realtime = args.realtime if args.realtime is not None else sim is None
-    return PanTiltCameraSource(scene, driver.position, clock=clock, realtime=realtime)
-
-
-def _pipeline(args: argparse.Namespace, source: FrameSource) -> PosePipeline:
-    hints = source.hints
-    camera = camera_model(args.calib, source)
-    tags = tag_settings(args, hints.dictionary, hints.marker_mm, hints.marker_sizes_mm)
-    return PosePipeline(camera, tags, args.refine)
+def _synthetic_seed(source: str) -> int:
+    if ":" not in source:
+        return 0
+    try:
+        return int(source.split(":", 1)[1])
+    except ValueError:
+        raise InputError(f"bad synthetic source {source!r}: use 'synthetic' or 'synthetic:SEED'") from None

@@ -17,12 +17,11 @@ from textual.widgets import Button, ContentSwitcher, DataTable, Static
 
 from posedetector.app.live import Processed
 from posedetector.app.overlay import annotate
+from posedetector.app.pose_setup import camera_and_tags
 from posedetector.app.recording import RecordingSlot
-from posedetector.app.status import calibration_status, is_synthetic, tag_label
-from posedetector.errors import CalibrationFileError, PoseDetectorError
-from posedetector.geometry.camera_model import CameraModel
-from posedetector.io.calibration_files import load_calibration
-from posedetector.io.settings import CameraSettings, TagSettings
+from posedetector.app.status import calibration_status, is_synthetic
+from posedetector.errors import PoseDetectorError
+from posedetector.io.settings import CameraSettings
 from posedetector.io.settings_file import Settings
 from posedetector.markers.detector import Refinement
 from posedetector.pipeline import FrameResult, PosePipeline
@@ -30,7 +29,8 @@ from posedetector.pose.filters import PoseFilter
 from posedetector.sources.base import Frame, FrameSource, SourceInfo
 from posedetector.tui.messages import FrameProcessed, SourceClosed, SourceFailed, SourceOpened
 from posedetector.tui.screens.base import CalibrationChoices, LiveScreen
-from posedetector.tui.widgets.preview import BGR, Overlay, Preview
+from posedetector.tui.widgets.pose_overlay import pose_overlay
+from posedetector.tui.widgets.preview import Preview
 
 COLUMNS = ("id", "x mm", "y mm", "z mm", "roll °", "pitch °", "yaw °", "err px", "± mm")
 COLUMN_KEYS = ("id", "x", "y", "z", "roll", "pitch", "yaw", "err", "sigma")
@@ -64,27 +64,6 @@ file you already have, or the Calibrate screen.
 """
 
 
-AXIS_COLOURS: tuple[BGR, BGR, BGR] = ((0, 0, 255), (0, 255, 0), (255, 0, 0))
-"""x red, y green, z blue (BGR), as :func:`posedetector.draw.annotate` draws them."""
-
-
-def pose_overlay(result: FrameResult, camera: CameraModel, axis_fraction: float = 0.6) -> Overlay:
-    """What :func:`~posedetector.draw.annotate` draws (outline, corner 0, axes, id), as a preview overlay."""
-    overlay = Overlay()
-    for m in result.markers:
-        overlay.lines.append((m.corners_px, (0, 255, 0), True))
-        axis = m.side_mm * axis_fraction
-        ends = camera.project(
-            np.array([[0, 0, 0], [axis, 0, 0], [0, axis, 0], [0, 0, axis]], float), m.rvec, m.tvec_mm
-        )
-        for i, colour in enumerate(AXIS_COLOURS):
-            overlay.lines.append((ends[[0, i + 1]], colour, False))
-        overlay.dots.append((float(m.corners_px[0, 0]), float(m.corners_px[0, 1]), (0, 0, 255)))
-        x, y = m.corners_px.min(axis=0)
-        overlay.labels.append((float(x), float(y), f" {m.marker_id} "))
-    return overlay
-
-
 class DetectProcessor:
     """Worker side: detect and solve each marker, record the result, and say what to draw over the preview."""
 
@@ -96,24 +75,6 @@ class DetectProcessor:
         result = self.pipeline.process(frame)
         self.recording.write(result)
         return Processed(frame.image, result, pose_overlay(result, self.pipeline.camera))
-
-
-def camera_and_tags(
-    settings: Settings, camera: CameraSettings, source: FrameSource, info: SourceInfo
-) -> tuple[CameraModel, TagSettings, str]:
-    """The camera model and markers for ``source``, and a line saying which; raises without a calibration."""
-    hints = source.hints
-    if is_synthetic(camera.source) and hints.camera_model is not None:
-        tags = TagSettings(
-            hints.dictionary or "DICT_6X6_250", hints.marker_mm or 50.0, dict(hints.marker_sizes_mm)
-        )
-        model = hints.camera_model.for_image_size(info.width, info.height)
-        return model, tags, "calibration: exact (synthetic) · markers: the scene's"
-    path = settings.calibration_for(camera.source)
-    if not path:
-        raise CalibrationFileError(f"no calibration for {camera.source}")
-    model = load_calibration(path, (info.width, info.height)).for_image_size(info.width, info.height)
-    return model, settings.tags, f"calibration: {Path(path).name} · markers: {tag_label(settings)}"
 
 
 class DetectScreen(CalibrationChoices, LiveScreen):

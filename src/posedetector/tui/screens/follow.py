@@ -1,12 +1,11 @@
 """Follow pose (eye-in-hand): keep a marker at an offset by turning a pan-tilt unit the camera rides on.
 
 The form: the target offset X / Y / Z (mm, the original's inputs), the pan-tilt port (serial ports found by
-``serial.tools.list_ports``, the simulated boards, or any URL pyserial opens) and protocol. Start runs
-:class:`~posedetector.tui.pantilt_session.FollowSource`: the wiring of ``posedetector follow`` in the
-screen's frame grabber thread (so every serial exchange happens there, never in the UI), with the
-synthetic camera riding a simulated pan-tilt when the synthetic camera is chosen. The live picture shows
-the marker and, as a yellow cross, where it should be; beside it the servo angles read back from the board,
-the controller's state (TRACK / HOLD / HOME / IDLE) and the bearing error.
+``serial.tools.list_ports``, the simulated boards, or any URL pyserial opens) and protocol. Start runs the
+:class:`~posedetector.app.follow_session.FollowSession` of ``posedetector follow`` in the screen's frame
+grabber thread (so every serial exchange happens there, never in the UI). The live picture shows the marker
+and, as a yellow cross, where it should be; beside it the servo angles read back from the board, the
+controller's state (TRACK / HOLD / HOME / IDLE) and the bearing error.
 
 Stopping: the Stop button, Space (the app's emergency stop, registered with ``add_stopper`` while
 following), leaving the screen and quitting all stop following at once and home the servos at the home
@@ -22,7 +21,6 @@ import time
 from collections.abc import Callable
 from typing import ClassVar
 
-import numpy as np
 from rich.console import Group
 from rich.table import Table
 from rich.text import Text
@@ -34,29 +32,35 @@ from textual.message import Message
 from textual.widgets import Button, ContentSwitcher, Input, Select, Static
 
 from posedetector.app.follow_session import (
-    SIMULATED_PORTS,
-    FollowConfig,
+    OTHER_PORT,
+    STATE_WORDS,
     FollowFrame,
+    FollowSession,
     FollowSource,
-    PanTiltSession,
-    protocol_of,
+    degrees,
+    port_options,
+    read_follow_form,
+    screen_config,
+    serial_ports,
 )
+from posedetector.app.follow_session import protocol_of as protocol_of
 from posedetector.app.live import Processed
+from posedetector.app.pose_setup import camera_and_tags
 from posedetector.app.status import calibration_status, is_synthetic
 from posedetector.errors import PoseDetectorError
 from posedetector.geometry.camera_model import CameraModel
 from posedetector.io.settings import CameraSettings
 from posedetector.io.settings_file import PanTiltSettings
 from posedetector.pantilt import PROTOCOLS
-from posedetector.pantilt.controller import FollowState
+from posedetector.pantilt.controller import ControllerConfig, FollowState
 from posedetector.pantilt.follow_loop import FollowStep
 from posedetector.sources.base import FrameSource, SourceInfo
 from posedetector.tui.messages import FrameProcessed, SourceClosed, SourceFailed, SourceOpened
 from posedetector.tui.screens.base import CalibrationChoices, LiveScreen
-from posedetector.tui.screens.detect import camera_and_tags, pose_overlay
+from posedetector.tui.widgets.pose_overlay import pose_overlay, target_cross
 from posedetector.tui.widgets.preview import Preview
 
-OTHER = "__other__"
+OTHER = OTHER_PORT
 STATUS_PERIOD_S = 0.125
 PROTOCOL_CHOICES = (("Pololu Maestro", "maestro"), ("line protocol", "line"))
 STATE_STYLES = {
@@ -65,13 +69,6 @@ STATE_STYLES = {
     FollowState.HOME: "bold cyan",
     FollowState.IDLE: "bold",
 }
-STATE_WORDS = {
-    FollowState.TRACK: "following marker {id}",
-    FollowState.HOLD: "marker lost: holding still",
-    FollowState.HOME: "marker lost: going home",
-    FollowState.IDLE: "waiting for a marker",
-}
-
 HELP = """\
 **Follow a marker with a pan-tilt unit**: the camera rides on the unit (eye-in-hand) and is turned to keep
 the marker where you want it in the picture.
@@ -104,47 +101,22 @@ class PortsListed(Message, bubble=False):
         self.ports = ports
 
 
-def serial_ports() -> list[tuple[str, str]]:
-    """(device, description) of the serial ports pyserial finds, by device name."""
-    import serial.tools.list_ports
-
-    found = []
-    for p in serial.tools.list_ports.comports():
-        desc = p.description if p.description and p.description != "n/a" else ""
-        found.append((p.device, desc))
-    return sorted(found)
-
-
-def target_cross(camera: CameraModel, x: float, y: float, z: float, size_px: float = 14.0) -> list:
-    """Two lines crossing where a point (x, y, z) of the camera frame shows in the image."""
-    u, v = camera.project(np.array([[x, y, max(z, 1.0)]]), np.zeros(3), np.zeros(3))[0]
-    colour = (0, 255, 255)
-    return [
-        (np.array([[u - size_px, v], [u + size_px, v]]), colour, False),
-        (np.array([[u, v - size_px], [u, v + size_px]]), colour, False),
-    ]
-
-
 class FollowDisplay:
     """Worker side: the picture of the frame the controller used, with the marker and the target drawn."""
 
-    def __init__(self, camera: CameraModel, target_mm: tuple[float, float, float]) -> None:
+    def __init__(self, camera: CameraModel, target: ControllerConfig) -> None:
         self.camera = camera
-        self.target_mm = target_mm
+        self.target = target
 
     def __call__(self, frame: FollowFrame) -> Processed:  # type: ignore[override]
         step = frame.step
         assert step is not None
         overlay = pose_overlay(step.result, self.camera)
-        x, y, z = self.target_mm
+        t = self.target
         followed = next((m for m in step.result.markers if m.marker_id == step.follow_id), None)
-        depth = float(followed.tvec_mm[2]) if followed is not None else z
-        overlay.lines.extend(target_cross(self.camera, x, y, depth))
+        depth = float(followed.tvec_mm[2]) if followed is not None else (t.target_z_mm or 0.0)
+        overlay.lines.extend(target_cross(self.camera, t.target_x_mm, t.target_y_mm, depth))
         return Processed(frame.image, step, overlay)
-
-
-def _deg(value: float | None) -> str:
-    return "relaxed" if value is None else f"{value:+7.2f}°"
 
 
 class FollowScreen(CalibrationChoices, LiveScreen):
@@ -159,7 +131,7 @@ class FollowScreen(CalibrationChoices, LiveScreen):
     def __init__(self) -> None:
         super().__init__()
         self.camera: CameraSettings | None = None
-        self.session: PanTiltSession | None = None
+        self.session: FollowSession | None = None
         """The connection of the current (or last) run."""
         self.following = False
         self.last_step: FollowStep | None = None
@@ -278,24 +250,12 @@ class FollowScreen(CalibrationChoices, LiveScreen):
 
     # ------------------------------------------------------------------ ports
 
-    def _saved_port(self) -> str:
-        return self.pd_app.settings.pantilt.port
-
     def _port_options(self) -> list[tuple[str, str]]:
-        options = [(label, url) for url, label in SIMULATED_PORTS]
-        devices = {d for d, _ in self.ports}
-        for device, desc in self.ports:
-            options.append((f"{device} · {desc}" if desc else device, device))
-        saved = self._saved_port()
-        if "://" not in saved and saved not in devices:
-            options.append((f"{saved} (not found now)", saved))
-        options.append(("Other port or URL ...", OTHER))
-        return options
+        return port_options(self.ports, self.pd_app.settings.pantilt.port)
 
     def _initial_port(self) -> str:
-        saved = self._saved_port()
-        values = [v for _, v in self._port_options()]
-        return saved if saved in values else OTHER
+        saved = self.pd_app.settings.pantilt.port
+        return saved if saved in [v for _, v in self._port_options()] else OTHER
 
     @work(thread=True, exclusive=True, group="ports", exit_on_error=False, description="Listing serial ports")
     def _list_ports(self) -> None:
@@ -351,28 +311,9 @@ class FollowScreen(CalibrationChoices, LiveScreen):
 
     def read_form(self) -> tuple[PanTiltSettings, str]:
         """The form as pan-tilt settings and its protocol; raises :class:`PoseDetectorError` if invalid."""
-        values = []
-        for axis in ("x", "y", "z"):
-            text = self.query_one(f"#target-{axis}", Input).value.strip()
-            try:
-                v = float(text)
-            except ValueError:
-                raise PoseDetectorError(f"Target {axis.upper()}: give a number of mm (e.g. 0)") from None
-            if not math.isfinite(v):
-                raise PoseDetectorError(f"Target {axis.upper()}: give a number of mm")
-            values.append(v)
-        if values[2] <= 0:
-            raise PoseDetectorError("Target Z: the distance must be positive (mm in front of the camera)")
-        port = self._chosen_port()
-        if not port:
-            raise PoseDetectorError("Port: type the board's port (e.g. /dev/ttyUSB0) or choose one")
-        protocol = protocol_of(port) or str(self.query_one("#protocol", Select).value)
-        if protocol not in PROTOCOLS:
-            raise PoseDetectorError(f"Port {port}: a simulated board is sim://maestro or sim://line")
-        saved = self.pd_app.settings.pantilt
-        baud = saved.baud if saved.protocol == protocol else PROTOCOLS[protocol].default_baud
-        settings = PanTiltSettings(port, protocol, baud, (values[0], values[1], values[2]))
-        return settings, protocol
+        x, y, z = (self.query_one(f"#target-{axis}", Input).value for axis in "xyz")
+        protocol = str(self.query_one("#protocol", Select).value)
+        return read_follow_form((x, y, z), self._chosen_port(), protocol, self.pd_app.settings.pantilt)
 
     def _set_form_enabled(self, enabled: bool) -> None:
         for wid in ("#target-x", "#target-y", "#target-z", "#port", "#port-other"):
@@ -402,12 +343,14 @@ class FollowScreen(CalibrationChoices, LiveScreen):
             return
         if pantilt != self.pd_app.settings.pantilt:
             self.pd_app.update_settings(pantilt=pantilt)
-        config = FollowConfig(
-            pantilt.port, protocol, pantilt.baud, pantilt.target_offset_mm, self.camera, self.pd_app.settings
-        )
+        settings, camera = self.pd_app.settings, self.camera
         try:
-            session = PanTiltSession(config)
-        except PoseDetectorError as e:
+            session = FollowSession(
+                screen_config(pantilt, protocol, camera),
+                self.pd_app.make_source,
+                lambda source, info: camera_and_tags(settings, camera, source, info),
+            )
+        except (PoseDetectorError, ValueError) as e:
             self.hint(f"Not started: {e}", error=True)
             return
         self.session = session
@@ -482,11 +425,12 @@ class FollowScreen(CalibrationChoices, LiveScreen):
     def build_source(self, camera: CameraSettings) -> FrameSource:
         session = self.session
         assert session is not None
-        return FollowSource(session, self.pd_app.make_source, camera_and_tags)
+        return FollowSource(session)
 
     def make_processor(self, source: FrameSource, info: SourceInfo) -> tuple[FollowDisplay, str]:
-        assert isinstance(source, FollowSource) and source.camera_model is not None
-        return FollowDisplay(source.camera_model, source.session.config.target_mm), source.detail
+        session = source.session  # type: ignore[attr-defined]
+        assert isinstance(source, FollowSource) and session.camera_model is not None
+        return FollowDisplay(session.camera_model, session.config.controller), session.detail
 
     def stream_opened(self, message: SourceOpened) -> None:
         self.detail = message.detail
@@ -549,8 +493,8 @@ class FollowScreen(CalibrationChoices, LiveScreen):
             state = Text.assemble(("STOPPED", "bold red"), (" (the last readings)", "dim"))
         grid.add_row("State", state)
         pan, tilt = step.pantilt_deg
-        grid.add_row("Pan", _deg(pan))
-        grid.add_row("Tilt", _deg(tilt))
+        grid.add_row("Pan", degrees(pan))
+        grid.add_row("Tilt", degrees(tilt))
         err = out.bearing_error_deg
         if err is None:
             grid.add_row("Error", Text("no marker", "dim"))

@@ -1,0 +1,39 @@
+"""Preview overlays of poses: each marker's outline, corner 0, axes and id; a target cross."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from posedetector.geometry.camera_model import CameraModel
+from posedetector.pipeline import FrameResult
+from posedetector.tui.widgets.preview import BGR, Overlay
+
+AXIS_COLOURS: tuple[BGR, BGR, BGR] = ((0, 0, 255), (0, 255, 0), (255, 0, 0))
+"""x red, y green, z blue (BGR), as :func:`posedetector.draw.annotate` draws them."""
+
+
+def pose_overlay(result: FrameResult, camera: CameraModel, axis_fraction: float = 0.6) -> Overlay:
+    """What :func:`~posedetector.draw.annotate` draws (outline, corner 0, axes, id), as a preview overlay."""
+    overlay = Overlay()
+    for m in result.markers:
+        overlay.lines.append((m.corners_px, (0, 255, 0), True))
+        axis = m.side_mm * axis_fraction
+        ends = camera.project(
+            np.array([[0, 0, 0], [axis, 0, 0], [0, axis, 0], [0, 0, axis]], float), m.rvec, m.tvec_mm
+        )
+        for i, colour in enumerate(AXIS_COLOURS):
+            overlay.lines.append((ends[[0, i + 1]], colour, False))
+        overlay.dots.append((float(m.corners_px[0, 0]), float(m.corners_px[0, 1]), (0, 0, 255)))
+        x, y = m.corners_px.min(axis=0)
+        overlay.labels.append((float(x), float(y), f" {m.marker_id} "))
+    return overlay
+
+
+def target_cross(camera: CameraModel, x: float, y: float, z: float, size_px: float = 14.0) -> list:
+    """Two lines crossing where a point (x, y, z) of the camera frame (mm) shows in the image (px)."""
+    u, v = camera.project(np.array([[x, y, max(z, 1.0)]]), np.zeros(3), np.zeros(3))[0]
+    colour = (0, 255, 255)
+    return [
+        (np.array([[u - size_px, v], [u + size_px, v]]), colour, False),
+        (np.array([[u, v - size_px], [u, v + size_px]]), colour, False),
+    ]
