@@ -1,10 +1,13 @@
-"""Preview overlays of poses: each marker's outline, corner 0, axes and id; a target cross."""
+"""Preview overlays of poses: each marker's outline, corner 0, axes and id; the follow target's cross."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from posedetector.app.follow_session import FollowFrame
+from posedetector.app.live import Processed
 from posedetector.geometry.camera_model import CameraModel
+from posedetector.pantilt.controller import ControllerConfig
 from posedetector.pipeline import FrameResult
 from posedetector.tui.widgets.preview import BGR, Overlay
 
@@ -37,3 +40,21 @@ def target_cross(camera: CameraModel, x: float, y: float, z: float, size_px: flo
         (np.array([[u - size_px, v], [u + size_px, v]]), colour, False),
         (np.array([[u, v - size_px], [u, v + size_px]]), colour, False),
     ]
+
+
+class FollowDisplay:
+    """Worker side: the picture of the frame the controller used, with the marker and the target drawn."""
+
+    def __init__(self, camera: CameraModel, target: ControllerConfig) -> None:
+        self.camera = camera
+        self.target = target
+
+    def __call__(self, frame: FollowFrame) -> Processed:  # type: ignore[override]
+        step = frame.step
+        assert step is not None
+        overlay = pose_overlay(step.result, self.camera)
+        t = self.target
+        followed = next((m for m in step.result.markers if m.marker_id == step.follow_id), None)
+        depth = float(followed.tvec_mm[2]) if followed is not None else (t.target_z_mm or 0.0)
+        overlay.lines.extend(target_cross(self.camera, t.target_x_mm, t.target_y_mm, depth))
+        return Processed(frame.image, step, overlay)
