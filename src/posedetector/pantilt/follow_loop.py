@@ -139,7 +139,8 @@ class FollowLoop:
         return chosen
 
     def steps(self, max_frames: int | None = None) -> Iterator[FollowStep]:
-        """Yield one :class:`FollowStep` per processed frame; PanTiltError ends it (see :meth:`stop`)."""
+        """Yield one :class:`FollowStep` per processed frame; PanTiltError ends it. Leaving the servos
+        safe afterwards is the caller's (:func:`safe_stop`)."""
         queue: deque[tuple[FrameResult, float, float]] = deque()
         emitted = 0
         for frame in self.source.frames():
@@ -185,14 +186,10 @@ class FollowLoop:
             (t3 - t2) * 1000.0,
         )
 
-    def stop(self, action: ExitAction = "home", home_rate_dps: float | None = None) -> str:
-        """Leave the servos safe: ``home`` (slewing at the home rate where the board can), ``relax`` or
-        ``hold``. Never raises; returns what was done, for the user."""
-        return safe_stop(self.driver, action, home_rate_dps or self.controller.config.home_rate_dps)
-
 
 def safe_stop(driver: PanTilt, action: ExitAction, home_rate_dps: float) -> str:
-    """Put the servos in a safe state if the link still works; returns a short description."""
+    """Put the servos in a safe state if the link still works: ``home`` (slewing at ``home_rate_dps``
+    deg/s where the board can), ``relax`` or ``hold``. Never raises; returns what was done, for the user."""
     if not driver.is_open:
         return "link closed: servos left as they were"
     if action == "hold":
