@@ -164,6 +164,8 @@ def test_calibration_status_reads_date_rms_and_verdict(tmp_path: Path) -> None:
     import numpy as np
 
     from posedetector.app.status import calibration_status, for_the_app, menu_hints
+    from posedetector.errors import SourceError
+    from posedetector.sources.camera import LIST_HINT
 
     calib = tmp_path / "c920.yaml"
     fs = cv2.FileStorage(str(calib), cv2.FILE_STORAGE_WRITE)
@@ -183,6 +185,9 @@ def test_calibration_status_reads_date_rms_and_verdict(tmp_path: Path) -> None:
     status = calibration_status(broken)
     assert not status.ready and "unusable" in status.summary() and "no such file" in status.summary()
     assert menu_hints(broken, status)["calibrate"].startswith("Recalibrate")
-    assert for_the_app(
+    # A core error says what to do next for the command line; the app says its own (here: nothing more).
+    missing = SourceError("camera 0 not found", hint=LIST_HINT)
+    assert str(missing) == (
         "camera 0 not found: list cameras with 'posedetector cameras' (or try --source synthetic)"
-    ) == ("camera 0 not found")
+    )
+    assert for_the_app(missing) == ("camera 0 not found")

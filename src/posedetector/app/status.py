@@ -11,22 +11,27 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from posedetector.errors import PoseDetectorError
+from posedetector.errors import Hinted, PoseDetectorError
 from posedetector.geometry.camera_model import CameraModel
 from posedetector.io.calibration_files import load_calibration
 from posedetector.io.settings import CameraSettings
 from posedetector.io.settings_file import Settings
+from posedetector.sources.spec import is_synthetic
+
+__all__ = [
+    "CalibrationStatus",
+    "calibration_status",
+    "for_the_app",
+    "is_synthetic",
+    "menu_hints",
+    "mode_label",
+    "tag_label",
+]
 
 # Keys a calibration file may carry its date, RMS error and verdict under (ours and OpenCV's/ROS's).
 _DATE_KEYS = ("calibration_time", "calibration_date", "date", "time")
 _RMS_KEYS = ("rms_px", "rms", "rms_reprojection_error", "avg_reprojection_error", "reprojection_error")
 _VERDICT_KEYS = ("verdict", "quality")
-
-
-def is_synthetic(source: str) -> bool:
-    """True for ``synthetic`` and ``synthetic:SEED``."""
-    s = source.strip()
-    return s == "synthetic" or s.startswith("synthetic:")
 
 
 def mode_label(camera: CameraSettings) -> str:
@@ -153,22 +158,11 @@ def _offset(settings: Settings) -> str:
     return f"X {x:g} Y {y:g} Z {z:g} mm"
 
 
-# Advice in core messages written for the command line, and what it means in the app.
-_CLI_ADVICE = (
-    (": list cameras with 'posedetector cameras' (or try --source synthetic)", ""),
-    (" or list cameras with 'posedetector cameras' (or try --source synthetic)", " or choose another camera"),
-    ("list cameras with 'posedetector cameras'", "the Camera screen lists them"),
-    ("list them with 'posedetector cameras'", "the Camera screen lists them"),
-    ("(see the modes with 'posedetector cameras')", "(its modes are in the Camera screen's list)"),
-    ("(or try --source synthetic)", "(or choose the synthetic camera)"),
-    ("--fourcc YUYV, a smaller --width/--height", "a lower resolution"),
-    ("make one with 'posedetector calibrate'", "make one in the Calibrate screen"),
-    ("--source synthetic", "the synthetic camera"),
-)
+def for_the_app(problem: BaseException | str) -> str:
+    """What the app says about ``problem``: its message, then its hint's app wording (if any).
 
-
-def for_the_app(message: str) -> str:
-    """A core error message with its command-line advice (``--source ...``) said the app's way."""
-    for cli, app in _CLI_ADVICE:
-        message = message.replace(cli, app)
-    return message
+    An error or warning without a hint, or plain text, is said as it is.
+    """
+    if isinstance(problem, Hinted) and problem.hint is not None:
+        return problem.hint.attach(problem.message, problem.hint.app)
+    return str(problem)

@@ -21,7 +21,8 @@ from posedetector.commands.common import add_source_args, camera_settings
 from posedetector.errors import InputError
 from posedetector.io.settings import CameraSettings
 from posedetector.sources import FrameSource, make_source
-from posedetector.sources.synthetic_board import PREFIX, SyntheticBoardSource, is_board_source
+from posedetector.sources.spec import SYNTHETIC_BOARD, SourceSpec
+from posedetector.sources.synthetic_board import SyntheticBoardSource
 
 GRID_EVERY = 5
 """Print the coverage grid after every this many kept views."""
@@ -37,11 +38,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "image, into the corners, near and far, tilted up to about 45 degrees. Ctrl+C stops.",
     )
     add_source_args(p)
-    p.set_defaults(source=PREFIX)
+    p.set_defaults(source=SYNTHETIC_BOARD)
     src = p._option_string_actions["--source"]
     src.help = (
-        f"{PREFIX}[:SEED] (default: a synthetic board waved in front of the synthetic camera, showing the "
-        "board of the flags below), a camera index or /dev/videoN, picamera2[:N], a video file or a folder"
+        f"{SYNTHETIC_BOARD}[:SEED] (default: a synthetic board waved in front of the synthetic camera, "
+        "showing the board of the flags below), a camera index or /dev/videoN, picamera2[:N], a video file "
+        "or a folder"
     )
     p._option_string_actions[
         "--realtime"
@@ -67,7 +69,7 @@ SYNTHETIC_CHARUCO = {"pattern": "charuco", "cols": 5, "rows": 7, "square_mm": 40
 
 def open_source(settings: CameraSettings, spec: PatternSpec) -> FrameSource:
     """The synthetic waving board shows the board being captured; anything else is ``make_source``."""
-    if is_board_source(settings.source):
+    if SourceSpec.parse(settings.source).kind == SYNTHETIC_BOARD:
         return SyntheticBoardSource(settings, spec.target())
     return make_source(settings)
 
@@ -76,10 +78,10 @@ def _camera_name(settings: CameraSettings, extra: dict) -> str:
     """A name for calib_data/<name>.yaml: the Pi camera model, video0 for /dev/video0 or 0, a file stem."""
     if extra.get("camera_name") or extra.get("model"):
         return safe_name(str(extra.get("camera_name") or extra["model"]))
-    spec = settings.source.strip()
-    if spec.isdigit():
-        return f"video{spec}"
-    return safe_name(Path(spec).name.split(".")[0] or "camera")
+    source = SourceSpec.parse(settings.source)
+    if source.kind == "camera":
+        return f"video{source.number}"
+    return safe_name(Path(str(source)).name.split(".")[0] or "camera")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -91,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     # The synthetic waving board shows whatever board is asked for: with no board flags, a
     # common one, so `posedetector capture` works on a machine without camera or board.
     board_defaults = None
-    if is_board_source(settings.source):
+    if SourceSpec.parse(settings.source).kind == SYNTHETIC_BOARD:
         board_defaults = SYNTHETIC_CHARUCO if args.pattern == "charuco" else SYNTHETIC_CHESSBOARD
     spec = pattern_spec(args, board_defaults)
     source = open_source(settings, spec)

@@ -1,14 +1,12 @@
-"""Frame sources. :func:`make_source` picks one from a ``--source`` string."""
+"""Frame sources. :func:`make_source` picks one from a ``--source`` string (see :mod:`.spec`)."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
-from posedetector.errors import SourceError
 from posedetector.io.settings import CameraSettings
 from posedetector.sources.base import Frame, FrameSource, SceneHints, SourceInfo
+from posedetector.sources.spec import SourceSpec
 
-__all__ = ["Frame", "FrameSource", "SceneHints", "SourceInfo", "make_source"]
+__all__ = ["Frame", "FrameSource", "SceneHints", "SourceInfo", "SourceSpec", "make_source"]
 
 
 def make_source(settings: CameraSettings) -> FrameSource:
@@ -16,34 +14,30 @@ def make_source(settings: CameraSettings) -> FrameSource:
 
     ``synthetic`` · ``synthetic-board`` (a waving calibration board) · ``picamera2[:N]`` ·
     a camera index ``0`` or ``/dev/videoN`` · a folder of images · a video file.
+    Raises what :meth:`SourceSpec.parse` raises.
     """
-    spec = settings.source.strip()
-    if spec == "synthetic-board" or spec.startswith("synthetic-board:"):
+    spec = SourceSpec.parse(settings.source)
+    if spec.kind == "synthetic-board":
         from posedetector.sources.synthetic_board import SyntheticBoardSource
 
         return SyntheticBoardSource(settings)
-    if spec == "synthetic" or spec.startswith("synthetic:"):
+    if spec.kind == "synthetic":
         from posedetector.sources.synthetic import SyntheticSource
 
         return SyntheticSource(settings)
-    if spec == "picamera2" or spec.startswith("picamera2:"):
+    if spec.kind == "picamera2":
         from posedetector.sources.picamera import PiCameraSource
 
         return PiCameraSource(settings)
-    if spec.isdigit() or spec.startswith("/dev/video"):
+    if spec.kind in ("camera", "device"):
         from posedetector.sources.camera import CameraSource
 
         return CameraSource(settings)
-    path = Path(spec).expanduser()
-    if path.is_dir():
+    assert spec.file is not None
+    if spec.kind == "images":
         from posedetector.sources.images import ImageFolderSource
 
-        return ImageFolderSource(path, settings)
-    if path.is_file():
-        from posedetector.sources.video import VideoFileSource
+        return ImageFolderSource(spec.file, settings)
+    from posedetector.sources.video import VideoFileSource
 
-        return VideoFileSource(path, settings)
-    raise SourceError(
-        f"source {spec!r} not found: use 'synthetic', a camera index (0), /dev/videoN, 'picamera2', "
-        "a video file or a folder of images (list cameras with 'posedetector cameras')"
-    )
+    return VideoFileSource(spec.file, settings)

@@ -14,14 +14,29 @@ from typing import Any
 import cv2
 import numpy as np
 
-from posedetector.errors import SourceError
+from posedetector.errors import Hint, InputError, SourceError, SourceWarning
 from posedetector.io.settings import CameraSettings
 from posedetector.sources.base import Frame, FrameSource, SourceInfo
 from posedetector.sources.discovery import fourcc_to_str
+from posedetector.sources.spec import SourceSpec
 
 _LINUX = sys.platform.startswith("linux")
-_LIST_HINT = "list cameras with 'posedetector cameras' (or try --source synthetic)"
+_LIST_CLI = "list cameras with 'posedetector cameras' (or try --source synthetic)"
 _GROUP_HINT = "add yourself to the 'video' group (sudo usermod -aG video $USER, then log out and back in)"
+LIST_HINT = Hint(_LIST_CLI, "")
+"""The way out of a missing camera; the app's Camera screen is that list, so it adds nothing."""
+BUSY_HINT = Hint(
+    f"is it used by another program? If not, check permissions ({_GROUP_HINT}) or {_LIST_CLI}",
+    f"is it used by another program? If not, check permissions ({_GROUP_HINT}) or choose another camera",
+)
+NO_FRAME_HINT = Hint(
+    f"is it used by another program? Otherwise try another mode (--fourcc YUYV, a smaller --resolution) or "
+    f"{_LIST_CLI}",
+    "is it used by another program? Otherwise try another mode (a lower resolution) or choose another camera",
+)
+MODES_HINT = Hint(
+    "see the modes with 'posedetector cameras'", "its modes are in the Camera screen's list", aside=True
+)
 
 
 def _open_capture(target: int | str, api: int) -> Any:
@@ -35,7 +50,7 @@ def _preflight(device: str) -> None:
         fd = os.open(device, os.O_RDWR | os.O_NONBLOCK)
     except OSError as e:
         if e.errno in (errno.ENOENT, errno.ENODEV, errno.ENXIO):
-            raise SourceError(f"camera {device} not found: {_LIST_HINT}") from None
+            raise SourceError(f"camera {device} not found", hint=LIST_HINT) from None
         if e.errno in (errno.EACCES, errno.EPERM):
             raise SourceError(f"permission denied opening camera {device}: {_GROUP_HINT}") from None
         if e.errno == errno.EBUSY:
@@ -57,9 +72,11 @@ class CameraSource(FrameSource):
 
     def __init__(self, settings: CameraSettings) -> None:
         self.settings = settings
-        spec = settings.source.strip()
-        self._target: int | str = int(spec) if spec.isdigit() else spec
-        self.device = f"/dev/video{spec}" if spec.isdigit() and _LINUX else spec
+        spec = SourceSpec.parse(settings.source)
+        if spec.kind not in ("camera", "device"):
+            raise InputError(f"not a camera: {spec} (use a camera index or /dev/videoN)")
+        self._target: int | str = spec.path if spec.path is not None else spec.number
+        self.device = spec.path or (f"/dev/video{spec.number}" if _LINUX else str(spec))
         self._cap: Any = None
         self._info: SourceInfo | None = None
         self._first: np.ndarray | None = None
@@ -80,10 +97,7 @@ class CameraSource(FrameSource):
         cap = _open_capture(self._target, cv2.CAP_V4L2 if _LINUX else cv2.CAP_ANY)
         if not cap.isOpened():
             cap.release()
-            raise SourceError(
-                f"could not open camera {self.device}: is it used by another program? "
-                f"If not, check permissions ({_GROUP_HINT}) or {_LIST_HINT}"
-            )
+            raise SourceError(f"could not open camera {self.device}", hint=BUSY_HINT)
         try:
             self._info = self._configure(cap)
         except BaseException:
@@ -104,11 +118,7 @@ class CameraSource(FrameSource):
         self._t0 = time.monotonic()
         ok, image = cap.read()
         if not ok or image is None:
-            raise SourceError(
-                f"camera {self.device} opened but delivered no frame: is it used by another program? "
-                "Otherwise try another mode (--fourcc YUYV, a smaller --resolution) or "
-                f"{_LIST_HINT}"
-            )
+            raise SourceError(f"camera {self.device} opened but delivered no frame", hint=NO_FRAME_HINT)
         self._first, self._first_ts = image, self._timestamp(cap)
         height, width = image.shape[:2]
         fps = cap.get(cv2.CAP_PROP_FPS)
@@ -134,12 +144,8 @@ class CameraSource(FrameSource):
         if s.fourcc and fourcc and fourcc.upper() != s.fourcc.upper():
             diffs.append(f"format {s.fourcc} -> {fourcc}")
         if diffs:
-            warnings.warn(
-                f"camera {self.device} does not support the requested mode: "
-                + ", ".join(diffs)
-                + " (see the modes with 'posedetector cameras')",
-                stacklevel=3,
-            )
+            message = f"camera {self.device} does not support the requested mode: " + ", ".join(diffs)
+            warnings.warn(SourceWarning(message, hint=MODES_HINT), stacklevel=3)
 
     def _timestamp(self, cap: Any) -> float:
         now = time.monotonic()

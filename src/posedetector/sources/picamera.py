@@ -9,13 +9,18 @@ from typing import Any
 
 import numpy as np
 
-from posedetector.errors import SourceError
+from posedetector.errors import Hint, SourceError
 from posedetector.io.settings import CameraSettings
 from posedetector.sources.base import Frame, FrameSource, SourceInfo
+from posedetector.sources.spec import SourceSpec
 
 NOT_INSTALLED = (
     "Picamera2 is not installed: on Raspberry Pi OS run 'sudo apt install python3-picamera2' and create "
     "the virtualenv with --system-site-packages (make VENV_FLAGS=--system-site-packages ...)"
+)
+NO_PI_CAMERA_HINT = Hint(
+    "check the ribbon cable and that 'rpicam-hello --list-cameras' lists it (or try --source synthetic)",
+    "check the ribbon cable and that 'rpicam-hello --list-cameras' lists it (or choose the synthetic camera)",
 )
 DEFAULT_SIZE = (1280, 720)
 # "RGB888" in libcamera terms is B,G,R byte order in memory: exactly OpenCV's BGR.
@@ -23,13 +28,8 @@ PIXEL_FORMAT = "RGB888"
 
 
 def parse_camera_number(spec: str) -> int:
-    """``picamera2`` -> 0, ``picamera2:N`` -> N."""
-    _, _, num = spec.strip().partition(":")
-    if not num:
-        return 0
-    if not num.isdigit():
-        raise SourceError(f"bad source {spec!r}: use picamera2 or picamera2:N (N = camera number, from 0)")
-    return int(num)
+    """``picamera2`` -> 0, ``picamera2:N`` -> N (raises what :meth:`SourceSpec.parse` raises)."""
+    return SourceSpec.parse(spec).number
 
 
 class PiCameraSource(FrameSource):
@@ -64,15 +64,16 @@ class PiCameraSource(FrameSource):
             raise SourceError(NOT_INSTALLED) from None
         cameras = Picamera2.global_camera_info()
         if not cameras:
-            raise SourceError(
-                "no Raspberry Pi camera detected: check the ribbon cable and that "
-                "'rpicam-hello --list-cameras' lists it (or try --source synthetic)"
-            )
+            raise SourceError("no Raspberry Pi camera detected", hint=NO_PI_CAMERA_HINT)
         if self.number >= len(cameras):
+            numbers = "picamera2:0" + (f"..picamera2:{len(cameras) - 1}" if len(cameras) > 1 else "")
             raise SourceError(
-                f"no Pi camera {self.number}: {len(cameras)} found (use picamera2:0"
-                + (f"..picamera2:{len(cameras) - 1}" if len(cameras) > 1 else "")
-                + "; list them with 'posedetector cameras')"
+                f"no Pi camera {self.number}: {len(cameras)} found",
+                hint=Hint(
+                    f"use {numbers}; list them with 'posedetector cameras'",
+                    f"use {numbers}; the Camera screen lists them",
+                    aside=True,
+                ),
             )
         try:
             cam = Picamera2(self.number)

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 
-from posedetector.errors import SourceError
 from posedetector.io.settings import CameraSettings
 from posedetector.sim.scene import MarkerScene, default_scene
 from posedetector.sources.base import Frame, RenderedSource, SceneHints, SourceInfo
+from posedetector.sources.spec import SourceSpec
 
 
 class SyntheticSource(RenderedSource):
@@ -19,14 +19,7 @@ class SyntheticSource(RenderedSource):
 
     def __init__(self, settings: CameraSettings, scene: MarkerScene | None = None) -> None:
         self.settings = settings
-        seed = 0
-        if ":" in settings.source:
-            try:
-                seed = int(settings.source.split(":", 1)[1])
-            except ValueError:
-                raise SourceError(
-                    f"bad synthetic source {settings.source!r}: use 'synthetic' or 'synthetic:SEED'"
-                ) from None
+        seed = SourceSpec.parse(settings.source).number
         if scene is None:
             w, h = (settings.width, settings.height) if settings.width else (1280, 720)
             scene = default_scene(w, h, settings.fps or 30.0, seed)

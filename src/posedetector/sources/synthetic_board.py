@@ -13,29 +13,24 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 
-from posedetector.errors import SourceError
 from posedetector.io.settings import CameraSettings
 from posedetector.sim.boards import BoardTarget, WavingBoard
 from posedetector.sim.scene import default_camera
 from posedetector.sim.targets import CharucoTarget, ChessboardTarget
 from posedetector.sources.base import Frame, RenderedSource, SceneHints, SourceInfo
+from posedetector.sources.spec import SYNTHETIC_BOARD, SourceSpec
 
-PREFIX = "synthetic-board"
+PREFIX = SYNTHETIC_BOARD
 
 
 def is_board_source(spec: str) -> bool:
-    s = spec.strip()
-    return s == PREFIX or s.startswith(PREFIX + ":")
+    """``spec`` names the synthetic waving board (raises what :meth:`SourceSpec.parse` raises)."""
+    return SourceSpec.parse(spec).kind == PREFIX
 
 
 def parse_seed(spec: str) -> int:
-    s = spec.strip()
-    if s == PREFIX:
-        return 0
-    try:
-        return int(s.split(":", 1)[1])
-    except ValueError:
-        raise SourceError(f"bad source {spec!r}: use '{PREFIX}' or '{PREFIX}:SEED'") from None
+    """The seed of ``synthetic-board[:SEED]`` (0 when not given)."""
+    return SourceSpec.parse(spec).number
 
 
 class _LazyFrame(Frame):

@@ -128,7 +128,7 @@ class PoseDetectorApp(App[int]):
     def _show_warning(
         self, message: Warning | str, category: type[Warning], *args: Any, **kwargs: Any
     ) -> None:
-        text = for_the_app(str(message))
+        text = for_the_app(message)
         if threading.get_ident() == self._thread_id:
             self.notify(text, title="Warning", severity="warning", timeout=10)
         else:

@@ -207,7 +207,7 @@ class LiveScreen(BaseScreen):
             if grabber.error is not None:
                 raise grabber.error
         except PoseDetectorError as e:
-            self.post_message(SourceFailed(stream, for_the_app(str(e)), type(e).__name__))
+            self.post_message(SourceFailed(stream, for_the_app(e), type(e).__name__))
         except Exception as e:  # noqa: BLE001 - a bug, but the operator gets a message, not a dead screen
             log.exception("frame worker failed")
             self.post_message(SourceFailed(stream, f"unexpected error: {type(e).__name__}: {e}", "bug"))
