@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import argparse
 
-from posedetector.errors import CalibrationFileError
+from posedetector.app import resolve
 from posedetector.geometry.camera_model import CameraModel
-from posedetector.io.calibration_files import load_calibration
 from posedetector.io.settings import CameraSettings, TagSettings
 from posedetector.markers import dictionaries
-from posedetector.sources.base import FrameSource
+from posedetector.sources.base import FrameSource, SceneHints
 
 
 def add_source_args(p: argparse.ArgumentParser) -> None:
@@ -61,26 +60,13 @@ def add_tag_args(p: argparse.ArgumentParser) -> None:
 def tag_settings(
     args: argparse.Namespace, hint_dict: str | None, hint_mm: float | None, hint_sizes: dict[int, float]
 ) -> TagSettings:
-    """Flags win; the source's hints fill what the flags leave open."""
-    dictionary = dictionaries.info(args.dictionary).name if args.dictionary else (hint_dict or "DICT_6X6_250")
-    marker_mm = args.marker_mm if args.marker_mm is not None else (hint_mm or 50.0)
-    # The scene's per-id sizes describe its own markers: they stop applying once flags say otherwise.
-    use_hints = args.marker_mm is None and dictionary == hint_dict
-    sizes = dict(hint_sizes) if use_hints else {}
-    for text in args.marker_size:
-        i, mm = TagSettings.parse_marker_size(text)
-        sizes[i] = mm
-    return TagSettings(dictionary, marker_mm, sizes)
+    """Flags win; the source's hints fill what the flags leave open (see :func:`resolve.marker_settings`)."""
+    dictionary = dictionaries.info(args.dictionary).name if args.dictionary else None
+    sizes = dict(TagSettings.parse_marker_size(text) for text in args.marker_size)
+    hints = SceneHints(dictionary=hint_dict, marker_mm=hint_mm, marker_sizes_mm=dict(hint_sizes))
+    return resolve.marker_settings(hints, dictionary, args.marker_mm, sizes)
 
 
 def camera_model(calib: str | None, source: FrameSource) -> CameraModel:
-    """The camera model from ``--calib``, else the one the source knows (the synthetic camera's)."""
-    info = source.info
-    if calib:
-        return load_calibration(calib, image_size=(info.width, info.height))
-    if source.hints.camera_model is not None:
-        return source.hints.camera_model
-    raise CalibrationFileError(
-        f"no calibration for {info.description}: give --calib FILE (make one with 'posedetector "
-        "calibrate'), or try --source synthetic"
-    )
+    """The camera model from ``--calib``, else the one the source knows (see :func:`resolve.camera_model`)."""
+    return resolve.camera_model(calib, source)

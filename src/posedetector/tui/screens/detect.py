@@ -18,11 +18,11 @@ from textual.widgets import Button, ContentSwitcher, DataTable, Static
 from posedetector.app.live import Processed
 from posedetector.app.overlay import annotate
 from posedetector.app.recording import RecordingSlot
-from posedetector.app.status import calibration_status, is_synthetic, tag_label
-from posedetector.errors import CalibrationFileError, PoseDetectorError
+from posedetector.app.resolve import camera_and_tags
+from posedetector.app.status import calibration_status, is_synthetic
+from posedetector.errors import PoseDetectorError
 from posedetector.geometry.camera_model import CameraModel
-from posedetector.io.calibration_files import load_calibration
-from posedetector.io.settings import CameraSettings, TagSettings
+from posedetector.io.settings import CameraSettings
 from posedetector.io.settings_file import Settings
 from posedetector.markers.detector import Refinement
 from posedetector.pipeline import FrameResult, PosePipeline
@@ -96,24 +96,6 @@ class DetectProcessor:
         result = self.pipeline.process(frame)
         self.recording.write(result)
         return Processed(frame.image, result, pose_overlay(result, self.pipeline.camera))
-
-
-def camera_and_tags(
-    settings: Settings, camera: CameraSettings, source: FrameSource, info: SourceInfo
-) -> tuple[CameraModel, TagSettings, str]:
-    """The camera model and markers for ``source``, and a line saying which; raises without a calibration."""
-    hints = source.hints
-    if is_synthetic(camera.source) and hints.camera_model is not None:
-        tags = TagSettings(
-            hints.dictionary or "DICT_6X6_250", hints.marker_mm or 50.0, dict(hints.marker_sizes_mm)
-        )
-        model = hints.camera_model.for_image_size(info.width, info.height)
-        return model, tags, "calibration: exact (synthetic) · markers: the scene's"
-    path = settings.calibration_for(camera.source)
-    if not path:
-        raise CalibrationFileError(f"no calibration for {camera.source}")
-    model = load_calibration(path, (info.width, info.height)).for_image_size(info.width, info.height)
-    return model, settings.tags, f"calibration: {Path(path).name} · markers: {tag_label(settings)}"
 
 
 class DetectScreen(CalibrationChoices, LiveScreen):
