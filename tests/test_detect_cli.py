@@ -222,3 +222,55 @@ def test_model_refinement_from_the_command_line(capsys: pytest.CaptureFixture) -
             rv, tv = truth[m["id"]]
             assert np.linalg.norm(np.array(m["tvec_mm"]) - tv) < 2.0  # mm, on the synthetic camera
             assert m["sigma_mm"] is not None and max(m["sigma_mm"]) < 2.0
+
+
+@pytest.mark.parametrize("refine", ["edges", "subpix"])
+def test_csv_rows_carry_the_json_lines_values(
+    tmp_path: Path, refine: str, capsys: pytest.CaptureFixture
+) -> None:
+    """--csv: a row per marker with the JSON line's values of the same frame, sigma included (empty
+    with OpenCV's refinements, which predict none)."""
+    import csv
+
+    from posedetector.app.sinks import CSV_COLUMNS
+
+    jsonl, table = tmp_path / "poses.jsonl", tmp_path / "poses.csv"
+    args = ["detect", "--jsonl", str(jsonl), "--csv", str(table), "--max-frames", "4", "--refine", refine]
+    code, out, err = run_cli(args, capsys)
+    assert code == 0 and out == ""
+    assert f"to {jsonl} and {table}" in err
+    frames = [json.loads(line) for line in jsonl.read_text().splitlines()]
+    with open(table, newline="") as f:
+        header, *rows = list(csv.reader(f))
+    assert tuple(header) == CSV_COLUMNS and header[-3:] == ["sigma_x_mm", "sigma_y_mm", "sigma_z_mm"]
+    expected = []
+    for line in frames:
+        for m in line["markers"]:
+            sigma = m["sigma_mm"]
+            assert (sigma is None) == (refine == "subpix")
+            expected.append(
+                [line["frame"], line["timestamp_s"], line.get("image", ""), m["id"], m["dictionary"]]
+                + [m["side_mm"], *m["tvec_mm"], *m["cam2marker_mm"]]
+                + [m["euler_deg"][k] for k in ("roll", "pitch", "yaw")]
+                + [m["reprojection_error_px"], *(sigma or ["", "", ""])]
+            )
+    assert len(rows) == len(expected) >= 8
+    text_columns = {2, 4}  # image, dictionary
+    for row, want in zip(rows, expected, strict=True):
+        got = [
+            cell if i in text_columns or cell == "" else (int(cell) if i in (0, 3) else float(cell))
+            for i, cell in enumerate(row)
+        ]
+        assert got == want
+
+
+def test_csv_to_stdout_needs_the_json_lines_in_a_file(capsys: pytest.CaptureFixture) -> None:
+    code, out, err = run_cli(["detect", "--csv", "-", "--max-frames", "1"], capsys)
+    assert code == 2 and "--csv - needs --jsonl PATH" in err and out == ""
+
+
+def test_detect_help_documents_csv(capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(SystemExit):
+        main(["detect", "--help"])
+    out = capsys.readouterr().out
+    assert "--csv PATH|-" in out and "CSV row per marker" in " ".join(out.split())

@@ -1,4 +1,5 @@
-"""Recording detected poses to files: the JSON-lines stream (docs/jsonl.md) and a CSV with a row per marker.
+"""Recording detected poses to files: the JSON-lines stream (docs/jsonl.md) and a CSV with a row per marker,
+both written by the sinks of :mod:`posedetector.app.sinks`.
 
 The capture worker writes, the UI starts and stops: :class:`RecordingSlot` is the thread-safe handover.
 """
@@ -6,23 +7,16 @@ The capture worker writes, the UI starts and stops: :class:`RecordingSlot` is th
 from __future__ import annotations
 
 import contextlib
-import csv
 import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TextIO
 
-from posedetector.app.sinks import JsonlSink
+from posedetector.app.sinks import CSV_COLUMNS, CsvSink, JsonlSink
 from posedetector.errors import InputError
 from posedetector.pipeline import FrameResult
 
-CSV_COLUMNS = (
-    "frame", "timestamp_s", "image", "id", "dictionary", "side_mm",
-    "x_mm", "y_mm", "z_mm", "cam_x_mm", "cam_y_mm", "cam_z_mm",
-    "roll_deg", "pitch_deg", "yaw_deg", "reprojection_error_px",
-)  # fmt: skip
-"""``x/y/z_mm``: the marker in the camera frame (tvec); ``cam_*``: the camera in the marker frame."""
+__all__ = ["CSV_COLUMNS", "PoseRecorder", "RecordingSlot", "RecordingSummary"]
 
 
 @dataclass(frozen=True)
@@ -37,7 +31,11 @@ class RecordingSummary:
 
 
 class PoseRecorder:
-    """Writes every result it is given to ``<stem>.jsonl`` and ``<stem>.csv`` in ``folder``."""
+    """Writes every result it is given to ``<stem>.jsonl`` (:class:`JsonlSink`) and ``<stem>.csv``
+    (:class:`CsvSink`) in ``folder`` (created if needed; ``stem`` defaults to ``poses-DATE-TIME``).
+
+    Raises :class:`InputError` when the folder or a file cannot be created.
+    """
 
     def __init__(self, folder: str | Path, stem: str | None = None) -> None:
         folder = Path(folder).expanduser()
@@ -48,36 +46,28 @@ class PoseRecorder:
         stem = stem or time.strftime("poses-%Y%m%d-%H%M%S")
         self.jsonl_path = (folder / f"{stem}.jsonl").resolve()
         self.csv_path = (folder / f"{stem}.csv").resolve()
-        self._jsonl = JsonlSink(str(self.jsonl_path))
+        self._jsonl = JsonlSink(str(self.jsonl_path), flag="")
         try:
-            self._csv_file: TextIO = open(self.csv_path, "w", newline="", encoding="utf-8")  # noqa: SIM115
-        except OSError as e:
+            self._csv = CsvSink(str(self.csv_path), flag="")
+        except InputError:
             self._jsonl.close()
-            raise InputError(f"cannot write {self.csv_path}: {e.strerror}") from None
-        self._csv = csv.writer(self._csv_file)
-        self._csv.writerow(CSV_COLUMNS)
+            raise
         self.frames = 0
-        self.rows = 0
         self._start = time.monotonic()
+
+    @property
+    def rows(self) -> int:
+        """Marker rows written to the CSV so far."""
+        return self._csv.rows
 
     def __call__(self, result: FrameResult) -> None:
         self._jsonl(result)
-        f = result.frame
-        for m in result.markers:
-            t, c = m.tvec_mm, m.cam2marker_mm
-            roll, pitch, yaw = m.euler_deg
-            self._csv.writerow(
-                [f.index, f"{f.timestamp_s:.6f}", f.name or "", m.marker_id, m.dictionary, f"{m.side_mm:g}"]
-                + [f"{v:.3f}" for v in (*t, *c, roll, pitch, yaw)]
-                + [f"{m.reprojection_error_px:.4f}"]
-            )
-            self.rows += 1
-        self._csv_file.flush()
+        self._csv(result)
         self.frames += 1
 
     def close(self) -> RecordingSummary:
         self._jsonl.close()
-        self._csv_file.close()
+        self._csv.close()
         return RecordingSummary(
             self.jsonl_path, self.csv_path, self.frames, self.rows, time.monotonic() - self._start
         )

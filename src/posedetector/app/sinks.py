@@ -1,32 +1,93 @@
-"""Where results go: JSON lines (file or stdout) and a live console table."""
+"""Where results go: JSON lines and CSV (files or stdout), and a live console table."""
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import sys
 import time
-from typing import IO, TextIO
+from typing import Protocol, TextIO
 
 from posedetector.errors import InputError
 from posedetector.pipeline import FrameResult
 
 
-class JsonlSink:
-    """One JSON object per frame, flushed per line so readers see each frame as it happens."""
+class Sink(Protocol):
+    """Takes every frame's result; :meth:`close` once at the end."""
 
-    def __init__(self, path: str) -> None:
-        self._own = path != "-"
-        if self._own:
-            try:
-                self._fh: IO[str] = open(path, "w", encoding="utf-8")  # noqa: SIM115
-            except OSError as e:
-                raise InputError(f"cannot write --jsonl {path}: {e.strerror}") from None
-        else:
-            self._fh = sys.stdout
+    def __call__(self, result: FrameResult) -> None: ...
+
+    def close(self) -> None: ...
+
+
+def _open_text(path: str, flag: str) -> tuple[TextIO, bool]:
+    """``path`` opened for writing (``-``: stdout, not owned); ``flag`` names it in the error."""
+    if path == "-":
+        return sys.stdout, False
+    try:
+        return open(path, "w", newline="", encoding="utf-8"), True  # noqa: SIM115
+    except OSError as e:
+        where = f"{flag} {path}" if flag else path
+        raise InputError(f"cannot write {where}: {e.strerror}") from None
+
+
+class JsonlSink:
+    """One JSON object per frame (docs/jsonl.md), flushed per line so readers see each frame as it happens.
+
+    ``path``: a file, or ``-`` for stdout. Raises :class:`InputError` naming ``flag`` and ``path`` when the
+    file cannot be created.
+    """
+
+    def __init__(self, path: str, flag: str = "--jsonl") -> None:
+        self._fh, self._own = _open_text(path, flag)
 
     def __call__(self, result: FrameResult) -> None:
         self._fh.write(json.dumps(result.to_json(), separators=(",", ":")) + "\n")
+        self._fh.flush()
+
+    def close(self) -> None:
+        if self._own:
+            self._fh.close()
+
+
+CSV_COLUMNS = (
+    "frame", "timestamp_s", "image", "id", "dictionary", "side_mm",
+    "x_mm", "y_mm", "z_mm", "cam_x_mm", "cam_y_mm", "cam_z_mm",
+    "roll_deg", "pitch_deg", "yaw_deg", "reprojection_error_px",
+    "sigma_x_mm", "sigma_y_mm", "sigma_z_mm",
+)  # fmt: skip
+"""A row per marker per frame, the JSON line's values at its precision: ``x/y/z_mm`` the marker in the
+camera frame (``tvec_mm``), ``cam_*`` the camera in the marker frame (``cam2marker_mm``), the angles
+``euler_deg``, ``sigma_*`` the predicted standard deviation of ``x/y/z_mm`` (``sigma_mm``; empty when
+the corner refinement gives none)."""
+
+
+class CsvSink:
+    """:data:`CSV_COLUMNS`, a header then a row per marker, flushed per frame.
+
+    ``path``: a file, or ``-`` for stdout. Raises :class:`InputError` naming ``flag`` and ``path`` when the
+    file cannot be created.
+    """
+
+    def __init__(self, path: str, flag: str = "--csv") -> None:
+        self._fh, self._own = _open_text(path, flag)
+        self._csv = csv.writer(self._fh)
+        self._csv.writerow(CSV_COLUMNS)
+        self.rows = 0
+        """Marker rows written so far."""
+
+    def __call__(self, result: FrameResult) -> None:
+        f = result.frame
+        for m in result.markers:
+            roll, pitch, yaw = m.euler_deg
+            sigma = ["", "", ""] if m.sigma_mm is None else [f"{v:.4f}" for v in m.sigma_mm]
+            self._csv.writerow(
+                [f.index, f"{f.timestamp_s:.6f}", f.name or "", m.marker_id, m.dictionary, f"{m.side_mm:g}"]
+                + [f"{v:.3f}" for v in (*m.tvec_mm, *m.cam2marker_mm, roll, pitch, yaw)]
+                + [f"{m.reprojection_error_px:.4f}", *sigma]
+            )
+            self.rows += 1
         self._fh.flush()
 
     def close(self) -> None:

@@ -4,22 +4,16 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
-from posedetector.app.sinks import ConsoleTable, JsonlSink
-from posedetector.commands.common import (
-    add_source_args,
-    add_tag_args,
-    camera_model,
-    camera_settings,
-    tag_settings,
-)
+from posedetector.app import resolve
+from posedetector.app.sinks import ConsoleTable, CsvSink, JsonlSink, Sink
+from posedetector.commands.common import add_source_args, add_tag_args, camera_settings, tag_settings
 from posedetector.errors import InputError
 from posedetector.markers.detector import REFINEMENTS
 from posedetector.pipeline import PosePipeline
 from posedetector.pose.filters import PoseFilter
 from posedetector.pose.objects import load_object
-from posedetector.sources import make_source
+from posedetector.sources import SourceSpec, make_source
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -68,6 +62,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--jsonl", metavar="PATH|-", help="write one JSON object per frame to PATH, or - for stdout"
     )
+    p.add_argument(
+        "--csv",
+        metavar="PATH|-",
+        help="write a CSV row per marker per frame to PATH, or - for stdout (the JSON line's values and "
+        "their sigma; the live table still shows unless --jsonl is given)",
+    )
     p.add_argument("--max-frames", type=int, help="stop after N frames")
     p.set_defaults(func=run)
 
@@ -75,30 +75,50 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.max_frames is not None and args.max_frames < 1:
         raise InputError(f"--max-frames {args.max_frames} must be at least 1")
+    if args.csv == "-" and (args.jsonl is None or args.jsonl == "-"):
+        raise InputError(
+            "--csv - needs --jsonl PATH: stdout carries one stream (the live table or JSON lines)"
+        )
+    spec = SourceSpec.parse(args.source)
     source = make_source(camera_settings(args, realtime_default=args.jsonl is None))
     with source:
         info = source.info
         hints = source.hints
-        camera = camera_model(args.calib, source)
+        camera = resolve.camera_model(args.calib, source)
         tags = tag_settings(args, hints.dictionary, hints.marker_mm, hints.marker_sizes_mm)
         use_filter = args.jsonl is None if args.filter is None else args.filter
-        tracking = not Path(args.source).is_dir() if args.tracking is None else args.tracking
+        tracking = spec.kind != "images" if args.tracking is None else args.tracking
         objects = [load_object(f) for f in args.object]
         pipeline = PosePipeline(
             camera, tags, args.refine, PoseFilter() if use_filter else None, tracking, objects
         )
-        sink = JsonlSink(args.jsonl) if args.jsonl else ConsoleTable(title=info.description)
-        if args.jsonl and args.jsonl != "-":
+        sinks = _open_sinks(args, info.description)
+        files = [path for path in (args.jsonl, args.csv) if path and path != "-"]
+        if files:
             print(
                 f"posedetector: writing poses from {info.description} ({info.width}x{info.height}) "
-                f"to {args.jsonl}",
+                f"to {' and '.join(files)}",
                 file=sys.stderr,
             )
         try:
             for result in pipeline.run(source.frames(), args.max_frames):
-                sink(result)
+                for sink in sinks:
+                    sink(result)
         except KeyboardInterrupt:
             print("\nposedetector: stopped", file=sys.stderr)
         finally:
-            sink.close()
+            for sink in sinks:
+                sink.close()
     return 0
+
+
+def _open_sinks(args: argparse.Namespace, title: str) -> list[Sink]:
+    """JSON lines (``--jsonl``) or the live table, and the CSV (``--csv``); closes what opened on an error."""
+    sinks: list[Sink] = [JsonlSink(args.jsonl) if args.jsonl else ConsoleTable(title=title)]
+    if args.csv:
+        try:
+            sinks.append(CsvSink(args.csv))
+        except InputError:
+            sinks[0].close()
+            raise
+    return sinks
