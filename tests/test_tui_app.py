@@ -15,7 +15,8 @@ from textual.widgets import Checkbox, ContentSwitcher, DataTable, Input, RadioBu
 
 from posedetector.app.recording import CSV_COLUMNS
 from posedetector.geometry.transforms import euler_zyx_deg, rvec_to_matrix
-from posedetector.io.settings_file import load_settings
+from posedetector.io.settings import CameraSettings
+from posedetector.io.settings_file import Settings, load_settings
 from posedetector.sources.discovery import synthetic_camera
 from posedetector.tui.screens.camera import CameraScreen
 from posedetector.tui.screens.detect import DetectScreen
@@ -127,6 +128,52 @@ def test_camera_screen_lists_by_name_previews_and_saves_the_choice(settings_path
             await wait_for(pilot, lambda: log.open_now() == 0, what="the source to close")
             assert "Ready: the synthetic scene's markers" in widget_text(app, "#menu")
         assert log.opened >= 1 and log.open_now() == 0 and app.sources.open_count == 0
+
+    run(main())
+
+
+def test_camera_errors_say_the_apps_way_out_not_the_command_lines(
+    settings_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The core's errors carry a hint worded for the command line and for the app: the app shows its own."""
+    from posedetector.sources import camera as camera_mod
+
+    class Silent:
+        """A camera that opens and never delivers a frame."""
+
+        def isOpened(self) -> bool:  # noqa: N802 - OpenCV's name
+            return True
+
+        def set(self, prop: int, value: float) -> bool:
+            return True
+
+        def read(self) -> tuple[bool, None]:
+            return False, None
+
+        def release(self) -> None:
+            pass
+
+    gone = Settings(camera=CameraSettings("/dev/video77", 640, 480, 30.0), camera_name="Gone Webcam")
+
+    async def main() -> None:
+        app, log = make_test_app(settings_path, gone, real_cameras=True)
+        async with app.run_test(size=(200, 30)) as pilot:
+            await pilot.press("1")
+            await wait_for(pilot, lambda: "not found" in widget_text(app, "#hint"), what="the open error")
+            assert widget_text(app, "#hint").startswith(
+                "camera /dev/video77 not found. Choose another camera (the synthetic one always works)."
+            )
+            monkeypatch.setattr(camera_mod, "_preflight", lambda device: None)
+            monkeypatch.setattr(camera_mod, "_open_capture", lambda target, api: Silent())
+            await pilot.press("escape", "1")
+            await wait_for(pilot, lambda: "no frame" in widget_text(app, "#hint"), what="the no-frame error")
+            assert widget_text(app, "#hint").startswith(
+                "camera /dev/video77 opened but delivered no frame: is it used by another program? Otherwise "
+                "try another mode (a lower resolution) or choose another camera. Choose another camera"
+            )
+            shown = screen_text(app)
+            assert "posedetector cameras" not in shown and "--fourcc" not in shown and "--source" not in shown
+        assert log.open_now() == 0
 
     run(main())
 

@@ -86,11 +86,16 @@ class LoggedSource(FrameSource):
             self.log.note("closed")
 
 
-def source_factory(log: SourceLog, max_frames: int | None = None) -> Callable[[CameraSettings], FrameSource]:
-    """Synthetic sources paced at TEST_FPS; any other source fails as an unplugged camera would."""
+def source_factory(
+    log: SourceLog, max_frames: int | None = None, real_cameras: bool = False
+) -> Callable[[CameraSettings], FrameSource]:
+    """Synthetic sources paced at TEST_FPS; any other source fails as an unplugged camera would
+    (``real_cameras``: is opened for real, so a missing device fails with the core's own error)."""
 
     def factory(camera: CameraSettings) -> FrameSource:
         log.requested.append(camera)
+        if real_cameras and not is_synthetic(camera.source):
+            return LoggedSource(make_source(camera), log, max_frames)
         if not is_synthetic(camera.source):
             raise SourceError(f"cannot open camera {camera.source}: not connected")
         paced = dataclasses.replace(camera, fps=TEST_FPS, realtime=True)
@@ -106,8 +111,12 @@ def make_test_app(
     max_frames: int | None = None,
     cameras: list[CameraInfo] | None = None,
     session_camera: CameraSettings | None = None,
+    real_cameras: bool = False,
 ) -> tuple[PoseDetectorApp, SourceLog]:
-    """The real app on a settings file in a temporary folder (``settings`` is written there first)."""
+    """The real app on a settings file in a temporary folder (``settings`` is written there first).
+
+    ``real_cameras``: cameras are opened for real instead of failing as unplugged (see ``source_factory``).
+    """
     if settings is not None:
         save_settings(settings, settings_path)
     loaded: LoadedSettings = load_settings(settings_path)
@@ -115,7 +124,7 @@ def make_test_app(
     cams = cameras if cameras is not None else [synthetic_camera()]
     app = PoseDetectorApp(
         SettingsStore(loaded),
-        source_factory=source_factory(log, max_frames),
+        source_factory=source_factory(log, max_frames, real_cameras),
         discover=lambda: list(cams),
         session_camera=session_camera,
     )
