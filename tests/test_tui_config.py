@@ -191,3 +191,40 @@ def test_calibration_status_reads_date_rms_and_verdict(tmp_path: Path) -> None:
         "camera 0 not found: list cameras with 'posedetector cameras' (or try --source synthetic)"
     )
     assert for_the_app(missing) == ("camera 0 not found")
+
+
+def test_the_menu_warns_exactly_where_its_hint_says_something_is_needed_first(tmp_path: Path) -> None:
+    from posedetector.app.status import CalibrationStatus, menu_hints, needs_calibration
+
+    states = [
+        CalibrationStatus("synthetic", builtin=True),
+        CalibrationStatus("/dev/video0"),
+        CalibrationStatus("/dev/video0", str(tmp_path / "gone.yaml"), problem="unusable: no such file"),
+        calibration_status_of_a_real_file(tmp_path),
+    ]
+    for cal in states:
+        hints = menu_hints(Settings(), cal)
+        said = {n for n, h in hints.items() if h.startswith(("Calibrate first", "Needed", "Recalibrate"))}
+        assert needs_calibration(cal) == said, cal
+    assert needs_calibration(states[1]) == {"calibrate", "detect", "follow"} and not needs_calibration(
+        states[0]
+    )
+
+
+def calibration_status_of_a_real_file(tmp_path: Path):  # noqa: ANN201
+    import cv2
+    import numpy as np
+
+    from posedetector.app.status import calibration_status
+
+    calib = tmp_path / "cam.yaml"
+    fs = cv2.FileStorage(str(calib), cv2.FILE_STORAGE_WRITE)
+    fs.write("image_width", 640)
+    fs.write("image_height", 480)
+    fs.write("camera_matrix", np.array([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]]))
+    fs.write("distortion_coefficients", np.zeros(5))
+    fs.release()
+    settings = Settings(camera=CameraSettings("/dev/video0", 640, 480)).with_calibration("/dev/video0", calib)
+    status = calibration_status(settings)
+    assert status.ready
+    return status

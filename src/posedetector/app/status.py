@@ -24,6 +24,7 @@ __all__ = [
     "for_the_app",
     "is_synthetic",
     "menu_hints",
+    "needs_calibration",
     "mode_label",
     "tag_label",
 ]
@@ -151,6 +152,11 @@ def menu_hints(settings: Settings, cal: CalibrationStatus) -> dict[str, str]:
         "detect": detect,
         "follow": follow,
     }
+
+
+def needs_calibration(cal: CalibrationStatus) -> frozenset[str]:
+    """The Home menu items whose hint says a calibration is needed first (shown as a warning)."""
+    return frozenset() if cal.ready else frozenset(("calibrate", "detect", "follow"))
 
 
 def _offset(settings: Settings) -> str:

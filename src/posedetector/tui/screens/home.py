@@ -13,7 +13,7 @@ from textual.containers import Horizontal, Vertical
 from textual.widgets import OptionList, Static
 from textual.widgets.option_list import Option
 
-from posedetector.app.status import calibration_status, menu_hints, mode_label, tag_label
+from posedetector.app.status import calibration_status, menu_hints, mode_label, needs_calibration, tag_label
 from posedetector.tui.screens.base import BaseScreen
 
 MENU: tuple[tuple[str, str, str], ...] = (
@@ -77,6 +77,7 @@ class HomeScreen(BaseScreen):
         settings = self.pd_app.settings
         cal = calibration_status(settings)
         hints = menu_hints(settings, cal)
+        warn = needs_calibration(cal)
         menu = self.query_one("#menu", OptionList)
         highlighted = menu.highlighted
         menu.clear_options()
@@ -87,8 +88,7 @@ class HomeScreen(BaseScreen):
             prompt.add_column()
             prompt.add_row(Text(key, "bold"), Text(label, "bold"))
             if name in hints:
-                warn = hints[name].startswith(("Calibrate first", "Needed", "Recalibrate"))
-                prompt.add_row("", Text(hints[name], "yellow" if warn else "dim"))
+                prompt.add_row("", Text(hints[name], "yellow" if name in warn else "dim"))
             menu.add_option(Option(prompt, id=name))
         menu.highlighted = 0 if highlighted is None else highlighted
 
