@@ -129,6 +129,10 @@ def test_make_source_dispatches_on_the_kind(folder: Path, video: Path) -> None:
     assert isinstance(cam, CameraSource) and cam.device in ("/dev/video3", "3")
     with pytest.raises(InputError, match="not a camera"):
         CameraSource(CameraSettings("synthetic"))
+    with pytest.raises(InputError, match="not a Pi camera"):
+        PiCameraSource(CameraSettings("0"))
+    assert PiCameraSource(CameraSettings("picamera2")).number == 0
+    assert PiCameraSource(CameraSettings(" picamera2:2 ")).number == 2
 
 
 def test_spec_fields_are_checked() -> None:

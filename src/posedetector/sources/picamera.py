@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from posedetector.errors import Hint, SourceError
+from posedetector.errors import Hint, InputError, SourceError
 from posedetector.io.settings import CameraSettings
 from posedetector.sources.base import Frame, FrameSource, SourceInfo
 from posedetector.sources.spec import SourceSpec
@@ -27,11 +27,6 @@ DEFAULT_SIZE = (1280, 720)
 PIXEL_FORMAT = "RGB888"
 
 
-def parse_camera_number(spec: str) -> int:
-    """``picamera2`` -> 0, ``picamera2:N`` -> N (raises what :meth:`SourceSpec.parse` raises)."""
-    return SourceSpec.parse(spec).number
-
-
 class PiCameraSource(FrameSource):
     """Camera ``N`` of ``Picamera2.global_camera_info()`` in a video configuration, BGR frames.
 
@@ -42,7 +37,11 @@ class PiCameraSource(FrameSource):
 
     def __init__(self, settings: CameraSettings) -> None:
         self.settings = settings
-        self.number = parse_camera_number(settings.source)
+        spec = SourceSpec.parse(settings.source)
+        if spec.kind != "picamera2":
+            raise InputError(f"not a Pi camera: {spec} (use picamera2 or picamera2:N)")
+        self.number = spec.number
+        """The camera's number in ``Picamera2.global_camera_info()`` (``picamera2:N``, default 0)."""
         self._cam: Any = None
         self._info: SourceInfo | None = None
         self._first: tuple[np.ndarray, float] | None = None
