@@ -164,6 +164,8 @@ def test_calibration_status_reads_date_rms_and_verdict(tmp_path: Path) -> None:
     import numpy as np
 
     from posedetector.app.status import calibration_status, for_the_app, menu_hints
+    from posedetector.errors import SourceError
+    from posedetector.sources.camera import LIST_HINT
 
     calib = tmp_path / "c920.yaml"
     fs = cv2.FileStorage(str(calib), cv2.FILE_STORAGE_WRITE)
@@ -183,6 +185,46 @@ def test_calibration_status_reads_date_rms_and_verdict(tmp_path: Path) -> None:
     status = calibration_status(broken)
     assert not status.ready and "unusable" in status.summary() and "no such file" in status.summary()
     assert menu_hints(broken, status)["calibrate"].startswith("Recalibrate")
-    assert for_the_app(
+    # A core error says what to do next for the command line; the app says its own (here: nothing more).
+    missing = SourceError("camera 0 not found", hint=LIST_HINT)
+    assert str(missing) == (
         "camera 0 not found: list cameras with 'posedetector cameras' (or try --source synthetic)"
-    ) == ("camera 0 not found")
+    )
+    assert for_the_app(missing) == ("camera 0 not found")
+
+
+def test_the_menu_warns_exactly_where_its_hint_says_something_is_needed_first(tmp_path: Path) -> None:
+    from posedetector.app.status import CalibrationStatus, menu_hints, needs_calibration
+
+    states = [
+        CalibrationStatus("synthetic", builtin=True),
+        CalibrationStatus("/dev/video0"),
+        CalibrationStatus("/dev/video0", str(tmp_path / "gone.yaml"), problem="unusable: no such file"),
+        calibration_status_of_a_real_file(tmp_path),
+    ]
+    for cal in states:
+        hints = menu_hints(Settings(), cal)
+        said = {n for n, h in hints.items() if h.startswith(("Calibrate first", "Needed", "Recalibrate"))}
+        assert needs_calibration(cal) == said, cal
+    assert needs_calibration(states[1]) == {"calibrate", "detect", "follow"} and not needs_calibration(
+        states[0]
+    )
+
+
+def calibration_status_of_a_real_file(tmp_path: Path):  # noqa: ANN201
+    import cv2
+    import numpy as np
+
+    from posedetector.app.status import calibration_status
+
+    calib = tmp_path / "cam.yaml"
+    fs = cv2.FileStorage(str(calib), cv2.FILE_STORAGE_WRITE)
+    fs.write("image_width", 640)
+    fs.write("image_height", 480)
+    fs.write("camera_matrix", np.array([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]]))
+    fs.write("distortion_coefficients", np.zeros(5))
+    fs.release()
+    settings = Settings(camera=CameraSettings("/dev/video0", 640, 480)).with_calibration("/dev/video0", calib)
+    status = calibration_status(settings)
+    assert status.ready
+    return status

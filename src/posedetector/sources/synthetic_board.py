@@ -15,29 +15,12 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 
-from posedetector.errors import SourceError
 from posedetector.io.settings import CameraSettings
 from posedetector.sim.boards import BoardTarget, WavingBoard
 from posedetector.sim.scene import default_camera
 from posedetector.sim.targets import CharucoTarget, ChessboardTarget
 from posedetector.sources.base import Frame, FrameSource, RenderedSource, SceneHints, SourceInfo
-
-PREFIX = "synthetic-board"
-
-
-def is_board_source(spec: str) -> bool:
-    s = spec.strip()
-    return s == PREFIX or s.startswith(PREFIX + ":")
-
-
-def parse_seed(spec: str) -> int:
-    s = spec.strip()
-    if s == PREFIX:
-        return 0
-    try:
-        return int(s.split(":", 1)[1])
-    except ValueError:
-        raise SourceError(f"bad source {spec!r}: use '{PREFIX}' or '{PREFIX}:SEED'") from None
+from posedetector.sources.spec import SYNTHETIC_BOARD, SourceSpec
 
 
 class _LazyFrame(Frame):
@@ -71,7 +54,7 @@ class SyntheticBoardSource(RenderedSource):
         self, settings: CameraSettings, target: BoardTarget | None = None, scene: WavingBoard | None = None
     ) -> None:
         self.settings = settings
-        seed = parse_seed(settings.source)
+        seed = SourceSpec.parse(settings.source).number
         if scene is None:
             w, h = (settings.width, settings.height) if settings.width and settings.height else (1280, 720)
             scene = WavingBoard(
@@ -121,9 +104,12 @@ class WavingBoardSource(FrameSource):
     def __init__(
         self, camera: CameraSettings, target: BoardTarget, factory: Callable[[CameraSettings], FrameSource]
     ) -> None:
-        seed = camera.source.split(":", 1)[1] if ":" in camera.source else "0"
+        seed = SourceSpec.parse(camera.source).number  # the marker camera's seed seeds the board
         board_camera = CameraSettings(
-            f"{PREFIX}:{seed}", camera.width or 640, camera.height or 480, camera.fps or 30.0
+            str(SourceSpec(SYNTHETIC_BOARD, seed=seed)),
+            camera.width or 640,
+            camera.height or 480,
+            camera.fps or 30.0,
         )
         self.board = SyntheticBoardSource(board_camera, target)
         self.hints = self.board.hints

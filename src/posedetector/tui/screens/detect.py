@@ -17,8 +17,8 @@ from textual.widgets import Button, ContentSwitcher, DataTable, Static
 
 from posedetector.app.live import Processed
 from posedetector.app.overlay import annotate
-from posedetector.app.pose_setup import camera_and_tags
 from posedetector.app.recording import RecordingSlot
+from posedetector.app.resolve import camera_and_tags
 from posedetector.app.status import calibration_status, is_synthetic
 from posedetector.errors import PoseDetectorError
 from posedetector.io.settings import CameraSettings

@@ -33,7 +33,7 @@ from posedetector.app.follow_session import (
     read_follow_form,
     screen_config,
 )
-from posedetector.app.pose_setup import camera_and_tags
+from posedetector.app.resolve import camera_and_tags
 from posedetector.app.status import calibration_status, is_synthetic
 from posedetector.errors import PoseDetectorError
 from posedetector.io.settings import CameraSettings
