@@ -269,7 +269,7 @@ def solve(
     except _Cancelled:
         return None
     except PoseDetectorError as e:
-        return Solved(job.run, None, for_the_app(str(e)))
+        return Solved(job.run, None, for_the_app(e))
     except Exception as e:  # noqa: BLE001 - a bug, but the operator gets a message
         log.exception("calibration failed")
         return Solved(job.run, None, f"unexpected error: {type(e).__name__}: {e}")

@@ -43,6 +43,7 @@ from posedetector.pantilt.sim.device import SimClock
 from posedetector.pipeline import PosePipeline
 from posedetector.sim.pantilt_scene import PanTiltCameraSource, PanTiltScene, follow_camera
 from posedetector.sources.base import Frame, FrameSource, SourceInfo
+from posedetector.sources.spec import SourceSpec, is_synthetic
 
 STOP_WAIT_S = 1.0
 """How long :meth:`FollowSession.stop` waits for an exchange with the board before leaving the stop to it."""
@@ -429,10 +430,7 @@ def read_follow_form(
 
 def screen_config(pantilt: PanTiltSettings, protocol: str, camera: CameraSettings) -> FollowConfig:
     """The Follow screen's run: default axes and gains, homing on every stop, frames paced to be watched."""
-    source = camera.source.strip()
-    seed = None
-    if source.startswith("synthetic"):
-        seed = int(source.split(":", 1)[1]) if ":" in source else 0
+    seed = SourceSpec.parse(camera.source).number if is_synthetic(camera.source) else None
     x, y, z = pantilt.target_offset_mm
     return FollowConfig(
         pantilt.port,

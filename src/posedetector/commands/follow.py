@@ -24,6 +24,7 @@ from posedetector.pantilt.controller import ControllerConfig
 from posedetector.pantilt.errors import PanTiltConfigError, PanTiltError
 from posedetector.sources import FrameSource, make_source
 from posedetector.sources.base import SourceInfo
+from posedetector.sources.spec import SYNTHETIC, SourceSpec
 
 ORDER = 30
 
@@ -127,7 +128,9 @@ def _axis(args: argparse.Namespace, name: str) -> AxisCalibration:
 def run(args: argparse.Namespace) -> int:
     if args.max_frames is not None and args.max_frames < 1:
         raise InputError(f"--max-frames {args.max_frames} must be at least 1")
-    synthetic = _is_synthetic(args.source)
+    # the synthetic camera rides the simulated head; a malformed seed is refused here, in one line
+    spec = SourceSpec.parse(args.source) if args.source.strip().partition(":")[0] == SYNTHETIC else None
+    synthetic = spec is not None
     url = args.pantilt or ("sim://maestro" if synthetic else None)
     if url is None:
         raise PanTiltConfigError("give --pantilt PORT (e.g. /dev/ttyACM0) and --protocol maestro|line")
@@ -156,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
         url,
         protocol,
         camera,
-        synthetic_seed=_synthetic_seed(args.source) if synthetic else None,
+        synthetic_seed=spec.number if spec is not None else None,
         baud=args.baud,
         pan=pan,
         tilt=tilt,
@@ -208,18 +211,3 @@ def run(args: argparse.Namespace) -> int:
     if interrupted:
         print(f"\nposedetector: stopped; {done}", file=sys.stderr)
     return 0
-
-
-def _is_synthetic(source: str) -> bool:
-    """The synthetic marker camera (rides the pan-tilt); ``synthetic-board`` is not it."""
-    spec = source.strip()
-    return spec == "synthetic" or spec.startswith("synthetic:")
-
-
-def _synthetic_seed(source: str) -> int:
-    if ":" not in source:
-        return 0
-    try:
-        return int(source.split(":", 1)[1])
-    except ValueError:
-        raise InputError(f"bad synthetic source {source!r}: use 'synthetic' or 'synthetic:SEED'") from None
