@@ -14,6 +14,7 @@ from posedetector.calibration import PatternSpec, calibrate, compare_models, det
 from posedetector.calibration.solve import ModelOptions
 from posedetector.sim.boards import WavingBoard
 from posedetector.sim.scene import default_camera
+from posedetector.sim.targets import board_target
 
 PATTERNS = {
     "chessboard": PatternSpec("chessboard", 9, 6, 25.0),
@@ -25,7 +26,11 @@ def bench(kind: str, n: int, width: int, height: int) -> dict[str, float | int |
     spec = PATTERNS[kind]
     camera = default_camera(width, height)
     board = WavingBoard(
-        spec.target(), camera, seed=11, supersample=2, partial_fraction=0.0 if kind == "chessboard" else None
+        board_target(spec.geometry()),
+        camera,
+        seed=11,
+        supersample=2,
+        partial_fraction=0.0 if kind == "chessboard" else None,
     )
     images = [(f"view_{k:02d}", board.render_key(k)) for k in range(n)]
     t0 = time.perf_counter()

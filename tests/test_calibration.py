@@ -5,6 +5,7 @@ Every number here is a real OpenCV result on rendered or real images; nothing is
 
 from __future__ import annotations
 
+import ast
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -13,6 +14,7 @@ import cv2
 import numpy as np
 import pytest
 
+import posedetector
 from posedetector.calibration import (
     CalibrationError,
     CaptureSession,
@@ -37,6 +39,7 @@ from posedetector.io.settings import CameraSettings
 from posedetector.sim.boards import WavingBoard
 from posedetector.sim.effects import Effects
 from posedetector.sim.scene import default_camera
+from posedetector.sim.targets import board_target
 from posedetector.sources.synthetic_board import SyntheticBoardSource
 
 CAMERA = default_camera(1280, 720)  # fx = fy = 915 px, mild barrel distortion with k3
@@ -54,7 +57,7 @@ class Rendered:
 
 def _render(spec: PatternSpec, n: int, seed: int, **board_kw: object) -> Rendered:
     """``n`` still poses of a board waved in front of CAMERA, with the webcam's blur and noise."""
-    board = WavingBoard(spec.target(), CAMERA, seed=seed, supersample=2, **board_kw)
+    board = WavingBoard(board_target(spec.geometry()), CAMERA, seed=seed, supersample=2, **board_kw)
     images = []
     for k in range(n):
         images.append((f"view_{k:02d}", board.render_key(k)))
@@ -260,8 +263,34 @@ def test_pattern_specs_refuse_nonsense() -> None:
         PatternSpec("circles", 4, 11, 20.0)
 
 
+def test_production_code_imports_no_simulator() -> None:
+    """Calibration and the rest of the product take board geometry from markers.boards, not sim/."""
+    src = Path(posedetector.__file__).parent
+    allowed = {"sources/synthetic.py", "sources/synthetic_board.py", "app/follow_session.py"}
+    layers = ("app", "calibration", "geometry", "io", "markers", "pantilt", "pose", "sources", "tags")
+    files = [f for layer in layers for f in sorted((src / layer).rglob("*.py"))] + [src / "pipeline.py"]
+    assert len(files) > 40 and src / "calibration" / "patterns.py" in files
+    offenders = []
+    for f in files:
+        rel = f.relative_to(src).as_posix()
+        for node in ast.walk(ast.parse(f.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.ImportFrom):
+                names = [node.module or ""]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            else:
+                continue
+            if rel not in allowed and any(
+                n == "posedetector.sim" or n.startswith("posedetector.sim.") for n in names
+            ):
+                offenders.append(f"{rel}:{node.lineno}")
+    assert offenders == []
+
+
 def test_too_few_views_is_an_error_that_says_how_many() -> None:
-    board = WavingBoard(CHESS.target(), default_camera(640, 480), seed=4, partial_fraction=0.0)
+    board = WavingBoard(
+        board_target(CHESS.geometry()), default_camera(640, 480), seed=4, partial_fraction=0.0
+    )
     images = [(f"v{k}", board.render_key(k)) for k in range(3)]
     with pytest.raises(CalibrationError, match=r"usable in only 3 of 3 images: at least 4 views"):
         detect_views(images, CHESS)
@@ -272,7 +301,7 @@ def test_too_few_views_is_an_error_that_says_how_many() -> None:
 
 def test_capture_session_keeps_sharp_views_that_differ() -> None:
     settings = CameraSettings("synthetic-board:2", 640, 480)
-    source = SyntheticBoardSource(settings, CHESS.target())
+    source = SyntheticBoardSource(settings, CHESS.geometry())
     session = CaptureSession(CHESS, every=9, max_views=6)
     outcomes = []
     with source:

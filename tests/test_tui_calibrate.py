@@ -108,7 +108,7 @@ def test_calibrate_the_synthetic_camera_from_the_waving_board(settings_path: Pat
 
 def write_views(folder: Path, spec: PatternSpec, n: int) -> None:
     """Rendered views of the synthetic camera's waving board, kept by the capture core."""
-    source = SyntheticBoardSource(CameraSettings("synthetic-board:3", 640, 480, 30.0), spec.target())
+    source = SyntheticBoardSource(CameraSettings("synthetic-board:3", 640, 480, 30.0), spec.geometry())
     with source:
         session = CaptureSession(spec, every=20, max_views=n, sink=ViewFolder(folder, spec, "test", "bench"))
         for _ in session.run(source.frames(), max_frames=4000):

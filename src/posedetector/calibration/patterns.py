@@ -2,8 +2,8 @@
 
 A chessboard is given by its INNER corners (``cols`` x ``rows``, as ``findChessboardCornersSB`` and
 the original system count them); a ChArUco board by its squares (``cols`` x ``rows``, as OpenCV's
-``CharucoBoard`` counts them). Object points are in mm in OpenCV's frame for each pattern (the same
-frames :mod:`posedetector.sim.targets` renders), so a detection feeds ``calibrateCamera`` directly.
+``CharucoBoard`` counts them). Object points are in mm in OpenCV's frame for each pattern (see
+:mod:`posedetector.markers.boards`), so a detection feeds ``calibrateCamera`` directly.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import numpy as np
 from posedetector.errors import InputError
 from posedetector.geometry.camera_model import CameraModel
 from posedetector.markers import dictionaries
-from posedetector.sim.targets import CharucoTarget, ChessboardTarget
+from posedetector.markers.boards import BoardGeometry, CharucoGeometry, ChessboardGeometry
 
 CHESSBOARD = "chessboard"
 CHARUCO = "charuco"
@@ -97,22 +97,22 @@ class PatternSpec:
 
     def object_points(self) -> np.ndarray:
         """(N, 3) corners in mm in OpenCV's frame for the pattern, indexed by corner id."""
-        return self.target().corners_mm()
+        return self.geometry().corners_mm()
 
-    def target(self) -> ChessboardTarget | CharucoTarget:
-        """The same board for the renderer (:mod:`posedetector.sim`)."""
+    def geometry(self) -> BoardGeometry:
+        """The board's geometry (what the synthetic board source and the renderer draw, too)."""
         if self.kind == CHESSBOARD:
-            return ChessboardTarget(self.cols, self.rows, self.square_mm)
-        return CharucoTarget(
+            return ChessboardGeometry(self.cols, self.rows, self.square_mm)
+        return CharucoGeometry(
             self.cols, self.rows, self.square_mm, float(self.marker_mm or 0), self.dictionary, self.legacy
         )
 
     def board(self) -> cv2.aruco.CharucoBoard:
-        """OpenCV's ChArUco board (ChArUco only)."""
-        t = self.target()
-        if not isinstance(t, CharucoTarget):
+        """OpenCV's ChArUco board; raises ``ValueError`` for a chessboard."""
+        geometry = self.geometry()
+        if not isinstance(geometry, CharucoGeometry):
             raise ValueError("a chessboard has no ChArUco board")
-        return t.board()
+        return geometry.board()
 
     def describe(self) -> str:
         if self.kind == CHESSBOARD:

@@ -68,7 +68,7 @@ SYNTHETIC_CHARUCO = {"pattern": "charuco", "cols": 5, "rows": 7, "square_mm": 40
 def open_source(settings: CameraSettings, spec: PatternSpec) -> FrameSource:
     """The synthetic waving board shows the board being captured; anything else is ``make_source``."""
     if is_board_source(settings.source):
-        return SyntheticBoardSource(settings, spec.target())
+        return SyntheticBoardSource(settings, spec.geometry())
     return make_source(settings)
 
 

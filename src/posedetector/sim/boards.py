@@ -22,9 +22,7 @@ from posedetector.geometry.transforms import matrix_to_rvec, rvec_to_matrix
 from posedetector.sim.effects import Effects, apply_camera, clutter_background, lighting_field, to_uint8
 from posedetector.sim.renderer import Placement, Renderer
 from posedetector.sim.scene import default_camera
-from posedetector.sim.targets import CharucoTarget, ChessboardTarget
-
-BoardTarget = ChessboardTarget | CharucoTarget
+from posedetector.sim.targets import BoardTarget, CharucoTarget, ChessboardTarget
 
 
 @dataclass(frozen=True)
@@ -57,7 +55,7 @@ class WavingBoard:
     ``exposure_s`` sets the motion blur.
     """
 
-    target: BoardTarget = field(default_factory=lambda: ChessboardTarget(9, 6, 25.0))
+    target: BoardTarget = field(default_factory=ChessboardTarget)
     camera: CameraModel = field(default_factory=default_camera)
     effects: Effects = field(default_factory=Effects)
     fps: float = 30.0

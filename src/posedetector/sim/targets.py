@@ -1,13 +1,10 @@
 """Planar targets the renderer can draw: markers, chessboards and ChArUco boards.
 
 Each target lives in its own plane frame (z = 0) with the same axes OpenCV uses for it, so a
-rendered pose is directly comparable with what OpenCV's detectors and ``solvePnP`` return:
-
-- marker: origin at the centre, x right, y up, z out of the printed face; corner 0 (top-left)
-  at (-L/2, L/2, 0), then clockwise, as ``SOLVEPNP_IPPE_SQUARE`` expects;
-- chessboard: origin at the first inner corner, x along a row, y down the columns (the object
-  points ``calibrateCamera`` is usually given);
-- ChArUco: OpenCV's board frame (origin at the board's top-left outer corner, x right, y down).
+rendered pose is directly comparable with what OpenCV's detectors and ``solvePnP`` return: a
+marker has its origin at the centre, x right, y up, z out of the printed face and its corners as
+:func:`~posedetector.pose.single.marker_object_points`; boards have the frames and corners of
+:mod:`posedetector.markers.boards`, which their targets extend with a printed margin.
 
 All lengths are in mm. A texture is a float32 image in [0, 1] (0 black, 1 white) plus the affine
 map from plane mm to texture pixel coordinates (texel centres at integers, as ``cv2.remap`` wants).
@@ -15,13 +12,15 @@ map from plane mm to texture pixel coordinates (texel centres at integers, as ``
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from posedetector.markers import dictionaries
+from posedetector.markers.boards import BoardGeometry, CharucoGeometry, ChessboardGeometry
+from posedetector.pose.single import marker_object_points
 
 MAX_TEXTURE_PX = 8192
 
@@ -86,8 +85,7 @@ class MarkerTarget(Target):
 
     def corners_mm(self) -> np.ndarray:
         """(4, 3) corners in OpenCV's order: top-left, top-right, bottom-right, bottom-left."""
-        h = self.side_mm / 2
-        return np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], dtype=np.float64)
+        return marker_object_points(self.side_mm)
 
     def outline_mm(self) -> np.ndarray:
         h = self.side_mm / 2 + self.quiet_zone_cells * self.cell_mm
@@ -102,23 +100,15 @@ class MarkerTarget(Target):
 
 
 @dataclass(frozen=True)
-class ChessboardTarget(Target):
-    """A chessboard with ``cols`` x ``rows`` INNER corners of ``square_mm`` squares and a white margin."""
+class ChessboardTarget(ChessboardGeometry, Target):
+    """A :class:`ChessboardGeometry` printed top-left square black with a white margin of
+    ``margin_squares`` squares beyond its outer squares."""
 
-    cols: int = 9
-    rows: int = 6
-    square_mm: float = 25.0
     margin_squares: int = 1
 
     @property
     def cell_mm(self) -> float:  # type: ignore[override]
         return self.square_mm
-
-    def corners_mm(self) -> np.ndarray:
-        """(rows*cols, 3) inner corners, row by row, in the board frame."""
-        j, i = np.meshgrid(np.arange(self.cols), np.arange(self.rows))
-        pts = np.stack([j.ravel() * self.square_mm, i.ravel() * self.square_mm, np.zeros(j.size)], axis=1)
-        return pts.astype(np.float64)
 
     def _extent(self) -> tuple[float, float, float, float]:
         m = (1 + self.margin_squares) * self.square_mm
@@ -137,34 +127,14 @@ class ChessboardTarget(Target):
 
 
 @dataclass(frozen=True)
-class CharucoTarget(Target):
-    """OpenCV's ChArUco board: ``squares_x`` x ``squares_y`` squares, drawn by OpenCV itself."""
+class CharucoTarget(CharucoGeometry, Target):
+    """A :class:`CharucoGeometry` drawn by OpenCV itself, with a white margin of ``margin_squares``."""
 
-    squares_x: int = 5
-    squares_y: int = 7
-    square_mm: float = 40.0
-    marker_mm: float = 20.0
-    dictionary: str = "DICT_6X6_250"
-    legacy: bool = False
     margin_squares: float = 0.5
 
     @property
     def cell_mm(self) -> float:  # type: ignore[override]
         return self.square_mm
-
-    def board(self) -> cv2.aruco.CharucoBoard:
-        b = cv2.aruco.CharucoBoard(
-            (self.squares_x, self.squares_y),
-            self.square_mm,
-            self.marker_mm,
-            dictionaries.get_dictionary(self.dictionary),
-        )
-        b.setLegacyPattern(self.legacy)
-        return b
-
-    def corners_mm(self) -> np.ndarray:
-        """(N, 3) ChArUco corners in OpenCV's board frame and id order."""
-        return np.asarray(self.board().getChessboardCorners(), dtype=np.float64).reshape(-1, 3)
 
     def outline_mm(self) -> np.ndarray:
         m = self.margin_squares * self.square_mm
@@ -181,3 +151,15 @@ class CharucoTarget(Target):
         s = n / self.square_mm
         plane2tex = np.array([[s, 0.0, mpx - 0.5], [0.0, s, mpx - 0.5], [0.0, 0.0, 1.0]])
         return Texture(img, plane2tex)
+
+
+BoardTarget = ChessboardTarget | CharucoTarget
+
+
+def board_target(board: BoardGeometry) -> BoardTarget:
+    """The renderer's target for ``board``: ``board`` itself if it is a target, else the board with the
+    default white margin."""
+    if isinstance(board, ChessboardTarget | CharucoTarget):
+        return board
+    cls = CharucoTarget if isinstance(board, CharucoGeometry) else ChessboardTarget
+    return cls(**{f.name: getattr(board, f.name) for f in dataclasses.fields(board)})

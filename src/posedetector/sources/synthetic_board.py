@@ -15,9 +15,10 @@ import numpy as np
 
 from posedetector.errors import SourceError
 from posedetector.io.settings import CameraSettings
-from posedetector.sim.boards import BoardTarget, WavingBoard
+from posedetector.markers.boards import BoardGeometry, ChessboardGeometry
+from posedetector.sim.boards import WavingBoard
 from posedetector.sim.scene import default_camera
-from posedetector.sim.targets import CharucoTarget, ChessboardTarget
+from posedetector.sim.targets import CharucoTarget, board_target
 from posedetector.sources.base import Frame, RenderedSource, SceneHints, SourceInfo
 
 PREFIX = "synthetic-board"
@@ -66,14 +67,14 @@ class SyntheticBoardSource(RenderedSource):
     """
 
     def __init__(
-        self, settings: CameraSettings, target: BoardTarget | None = None, scene: WavingBoard | None = None
+        self, settings: CameraSettings, target: BoardGeometry | None = None, scene: WavingBoard | None = None
     ) -> None:
         self.settings = settings
         seed = parse_seed(settings.source)
         if scene is None:
             w, h = (settings.width, settings.height) if settings.width and settings.height else (1280, 720)
             scene = WavingBoard(
-                target or ChessboardTarget(9, 6, 25.0),
+                board_target(target or ChessboardGeometry()),
                 default_camera(w, h),
                 fps=settings.fps or 30.0,
                 seed=seed,

@@ -1087,7 +1087,7 @@ class WavingBoardSource(FrameSource):
         board_camera = CameraSettings(
             f"synthetic-board:{seed}", camera.width or 640, camera.height or 480, camera.fps or 30.0
         )
-        self.board = SyntheticBoardSource(board_camera, spec.target())
+        self.board = SyntheticBoardSource(board_camera, spec.geometry())
         self.hints = self.board.hints
         w, h = self.CLOCK_SIZE
         self.clock = factory(dataclasses.replace(camera, width=w, height=h))
