@@ -7,9 +7,9 @@ from pathlib import Path
 import cv2
 import pytest
 
+from posedetector import tags
 from posedetector.errors import InputError
 from posedetector.markers import dictionaries
-from posedetector.tags import sheets as tags
 from test_tags import PT, PX_PER_MM, _detect_corners, _Pdf, _pdf_rects, _rasterize, _svg_page
 
 # name → (bits, ids): the ArUco / AprilTag families' published sizes, not read from OpenCV.

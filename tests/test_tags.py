@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 import xml.etree.ElementTree as ET
 import zlib
@@ -11,10 +12,9 @@ import cv2
 import numpy as np
 import pytest
 
-from posedetector import cli
+from posedetector import cli, tags
 from posedetector.errors import InputError
 from posedetector.markers.dictionaries import all_dictionaries, get_dictionary
-from posedetector.tags import sheets as tags
 
 SVG_NS = "{http://www.w3.org/2000/svg}"
 PX_PER_MM = 4.0
@@ -343,7 +343,7 @@ def test_failed_write_leaves_no_temp_file(tmp_path: Path, monkeypatch: pytest.Mo
     def boom(src: str, dst: str) -> None:
         raise OSError("disk full")
 
-    monkeypatch.setattr(tags.os, "replace", boom)
+    monkeypatch.setattr(os, "replace", boom)
     with pytest.raises(InputError, match="cannot write .*m.png: disk full"):  # a message, not a traceback
         tags.write_png(target, "DICT_4X4_50", 1)
     assert target.read_bytes() == b"old"

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import argparse
 
+from posedetector import tags
 from posedetector.errors import InputError
 from posedetector.markers.dictionaries import all_dictionaries, check_id, info, parse_ids
-from posedetector.tags import sheets as tags
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

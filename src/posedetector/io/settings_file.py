@@ -35,7 +35,7 @@ from posedetector.errors import InputError, PoseDetectorError
 from posedetector.io.files import replace_atomically
 from posedetector.io.settings import CameraSettings, TagSettings
 from posedetector.markers import dictionaries
-from posedetector.tags.sheets import FORMATS, PAPER_MM
+from posedetector.tags import FORMATS, PAPER_MM
 
 SETTINGS_ENV = "POSEDETECTOR_SETTINGS"
 SCHEMA_VERSION = 1

@@ -15,10 +15,10 @@ from textual.binding import Binding, BindingType
 from textual.containers import Grid, Horizontal, Vertical, VerticalScroll
 from textual.widgets import Button, Checkbox, Input, Select, Static
 
+from posedetector import tags
 from posedetector.errors import PoseDetectorError
 from posedetector.io.settings import TagSettings
 from posedetector.markers.dictionaries import all_dictionaries, info, parse_ids
-from posedetector.tags import sheets as tags
 from posedetector.tui.messages import TagGenerationFailed, TagsGenerated
 from posedetector.tui.screens.base import BaseScreen
 from posedetector.tui.widgets.preview import Preview
