@@ -28,10 +28,9 @@ MIN_CHARUCO_CORNERS = 6
 """A partial ChArUco view needs at least this many corners (and not all on one line) to be used."""
 
 SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE
-# Measured on rendered views with blur and noise: SB alone 0.07-0.09 px RMS from the truth, with
-# CALIB_CB_ACCURACY 0.056 px at 4x the time, SB + cornerSubPix with a window of 0.35 of the corner
-# spacing 0.037 px at no extra cost.
+# SB then cornerSubPix beats CALIB_CB_ACCURACY, at a quarter of its time (docs/calibration.md).
 SUBPIX_WINDOW = 0.35
+"""cornerSubPix's half-window as a fraction of the smallest corner spacing."""
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-4)
 
 
@@ -271,13 +270,11 @@ _ALONG = (-0.15, 0.0, 0.15)
 def edge_sharpness_px(gray: np.ndarray, det: Detection, spec: PatternSpec) -> float | None:
     """Median width in px over which the board's black-white edges rise from 10 % to 90 %.
 
-    The same measure as ``cv2.estimateChessboardSharpness`` (which needs a complete chessboard), taken
-    on the edge between every two neighbouring corners found, so it also works on partial ChArUco
-    views. Each profile runs along the grid's other axis, from inside one square to inside its
-    neighbour (so it stays within the two squares however skewed they look, and clear of ChArUco
-    markers), and its width is converted to the distance across the edge. A sharp print seen by a
-    decent webcam measures 1.5-3 px; optical and motion blur make it wider. None if no edge was long
-    enough to measure.
+    The measure of ``cv2.estimateChessboardSharpness`` (which needs a complete chessboard), taken on
+    the edge between every two neighbouring corners found, so partial ChArUco views work too. Each
+    profile runs along the grid's other axis, from inside one square to inside its neighbour (within
+    the two squares however skewed, clear of ChArUco markers); its width is converted to the distance
+    across the edge. None if no edge of at least ``MIN_EDGE_PX`` with enough contrast was found.
     """
     gx, _ = spec.grid
     pos = {int(i): k for k, i in enumerate(det.ids)}

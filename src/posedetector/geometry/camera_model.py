@@ -121,9 +121,8 @@ class CameraModel:
     def distort_normalized(self, points: np.ndarray) -> np.ndarray:
         """Ideal normalized coordinates (x/z, y/z), shape (..., 2), to distorted pixels, same shape.
 
-        OpenCV's model, evaluated in numpy for up to 8 coefficients (radial, tangential, rational):
-        for a few thousand points several times cheaper than ``cv2.projectPoints``, which is cheaper
-        for a few points (a quarter of the time for 4 points, the same for about 100).
+        OpenCV's model: evaluated in numpy for up to 8 coefficients (radial, tangential, rational),
+        by ``cv2.projectPoints`` for more coefficients or up to :data:`FEW_POINTS` points.
         """
         pts = np.asarray(points, dtype=np.float64)
         d = self.dist_coeffs

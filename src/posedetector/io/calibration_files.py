@@ -1,33 +1,26 @@
 """Camera calibration files: the one place that knows their formats.
 
-Read side (``load_calibration``):
+Read side (``load_calibration``), told apart by content, not extension (as OpenCV's parser does):
 
-- **ROS camera_info YAML**, as ROS ``camera_calibration`` / ``camera_calibration_parsers`` write it:
-  ``image_width``, ``image_height``, ``camera_name``, ``camera_matrix`` / ``distortion_coefficients`` /
-  ``rectification_matrix`` / ``projection_matrix`` as ``{rows, cols, data}`` maps, and ``distortion_model``
-  (``plumb_bob`` with 5 coefficients, ``rational_polynomial`` with 8; ``equidistant`` (fisheye) is rejected).
+- **ROS camera_info YAML** as ROS ``camera_calibration`` writes it: ``image_width``, ``image_height``,
+  ``camera_name``, ``camera_matrix`` / ``distortion_coefficients`` / ``rectification_matrix`` /
+  ``projection_matrix`` as ``{rows, cols, data}`` maps, and ``distortion_model`` (``plumb_bob``, 5
+  coefficients, or ``rational_polynomial``, 8; ``equidistant`` (fisheye) is rejected).
 - **OpenCV FileStorage** YAML, XML or JSON: ``camera_matrix`` and ``distortion_coefficients`` (aliases
-  ``cameraMatrix``, ``distCoeffs``, ``dist_coeffs``) as ``!!opencv-matrix`` nodes or plain lists; the image
-  size from ``image_width``/``image_height`` or ``image_size``/``imageSize`` ([w, h]) when present.
-- **The original system's npy pair** ``calibration_matrix.npy`` + ``distortion_coefficients.npy``, given as
-  their folder or either file.
+  ``cameraMatrix``, ``distCoeffs``, ``dist_coeffs``) as ``!!opencv-matrix`` nodes or plain lists; the
+  image size from ``image_width``/``image_height`` or ``image_size``/``imageSize`` ([w, h]).
+- **The original system's npy pair** ``calibration_matrix.npy`` + ``distortion_coefficients.npy``, given
+  as their folder or either file.
 
-Text formats are told apart by content, not extension (OpenCV's parser does the same), so a ``.txt`` or
-``.conf`` file works too; ROS and OpenCV YAML share one parser and differ only in their keys.
+Image size: a :class:`CameraModel` has the size it was calibrated at. A size in the file wins over the
+``image_size`` argument; a file without one (the npy pair, some OpenCV files) needs ``image_size``, else
+:class:`CalibrationFileError`. :meth:`CameraModel.for_image_size` rescales a model.
 
-Image size rule: a :class:`CameraModel` always has the size it was calibrated at. When the file records a
-size, that size is used and the ``image_size`` argument is ignored. When it does not (the npy pair; OpenCV
-files without ``image_width``/``image_height``, such as OpenCV's ``tutorial_camera_params.yml``), the caller
-must pass ``image_size`` (the frame size, e.g. from the first frame), otherwise :class:`CalibrationFileError`.
-To use a model on frames of another size, call :meth:`CameraModel.for_image_size`.
-
-Keys of the file that are not consumed (``distortion_model``, ``rectification_matrix``, ``calibration_time``,
-``avg_reprojection_error``...) are kept in ``CameraModel.extra`` (matrices as ndarrays), plus
+Keys not consumed are kept in ``CameraModel.extra`` (matrices as ndarrays), plus
 ``extra["source_format"]``: one of :data:`FORMATS`.
 
-Write side (``save_calibration``, ``save_npy_pair``): ROS camera_info YAML (the default) or OpenCV
-FileStorage, plus the original's npy pair; every file reads back exactly with ``load_calibration``.
-Writes are atomic and an existing file is kept as a dated backup (``c920.2026-12-12T071530.yaml``).
+Write side (``save_calibration``, ``save_npy_pair``): every file reads back exactly with
+``load_calibration``; writes are atomic and keep a replaced file as a dated backup.
 
 Every problem raises :class:`CalibrationFileError` with one line naming the file and the problem.
 """
@@ -415,17 +408,13 @@ def save_calibration(
 ) -> SavedFile:
     """Write ``model`` as ROS camera_info YAML (``fmt="ros"``) or OpenCV FileStorage (``"opencv"``).
 
-    ROS: exactly the keys ROS ``camera_calibration`` writes (image_width, image_height, camera_name,
-    camera_matrix, distortion_model, distortion_coefficients, rectification_matrix, projection_matrix),
-    numbers in full precision so the file reads back exactly; 5 coefficients are ``plumb_bob``, 8
-    ``rational_polynomial`` (4 are written as 5 with k3 = 0). OpenCV: camera_matrix and
-    distortion_coefficients as ``!!opencv-matrix`` with image_width/image_height and camera_name;
-    YAML unless ``path`` ends in .xml or .json. ``report`` adds flat quality figures (ints, floats,
-    strings) as extra keys, which ROS and OpenCV tools ignore.
+    ROS: the keys ROS ``camera_calibration`` writes; ``plumb_bob`` for 5 coefficients (4 are written
+    as 5 with k3 = 0), ``rational_polynomial`` for 8. OpenCV: ``!!opencv-matrix`` nodes plus image size
+    and camera_name, YAML unless ``path`` ends in .xml or .json. Numbers are in full precision, so the
+    file reads back exactly. ``report`` adds flat figures (int, float, str) as extra keys.
 
-    The write is atomic (a temporary file, then ``os.replace``). An existing file is never lost: it is
-    kept beside the new one as ``NAME.<its modification time>.EXT`` (e.g. ``c920.2026-12-12T071530.yaml``)
-    unless it already holds the same bytes. Raises :class:`CalibrationFileError` (one line).
+    Atomic; an existing file with other bytes is kept as ``NAME.<its mtime>.EXT``, e.g.
+    ``c920.2026-12-12T071530.yaml`` (returned as ``backup``). Raises :class:`CalibrationFileError`.
     """
     p = Path(path).expanduser()
     extras = _check_report(report or {}, p)

@@ -9,8 +9,8 @@ Where it is, first match wins:
                                ``~/.config``
 =============================  ==================================================================
 
-It holds the camera (:class:`~posedetector.settings.CameraSettings`), the markers to detect
-(:class:`~posedetector.settings.TagSettings`), the tag generator's form, the calibration board, the
+It holds the camera (:class:`~posedetector.io.settings.CameraSettings`), the markers to detect
+(:class:`~posedetector.io.settings.TagSettings`), the tag generator's form, the calibration board, the
 pan-tilt connection and, per camera, the calibration file to use. Calibrations themselves stay in their
 own files (see :mod:`posedetector.io.calibration_files`); the settings only point at them.
 

@@ -69,7 +69,7 @@ def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class FilterSettings:
-    """Tuned on rendered 30 fps streams: ≥ 3x less jitter at rest, < 1 frame of lag at 0.2 m/s or 30°/s."""
+    """One Euro filter parameters; the defaults suit 30 fps streams (docs/benchmarks.md)."""
 
     min_cutoff_hz: float = 0.7
     beta_per_mm_s: float = 0.05

@@ -1,12 +1,11 @@
 """A calibration board waved in front of the synthetic camera, as a person does when calibrating.
 
-The board holds still at a random pose for a moment, then moves smoothly (eased position, slerped
-rotation) to the next one: poses cover the whole image including its corners, tilt up to
-``max_tilt_deg`` about a random axis in the board plane, and spin a little in the plane. Some poses
-are partly out of view and, for ChArUco boards, a hand may cover part of the board. Frames get the
-camera's optical blur and noise plus motion blur along the board's image motion while it moves.
+The board holds still at a random pose, then moves smoothly (eased position, slerped rotation) to
+the next: poses cover the whole image including its corners, tilt up to ``max_tilt_deg`` and spin a
+little in the board plane; some are partly out of view, and a hand may cover part of a ChArUco
+board. Frames get the camera's blur and noise, plus motion blur while the board moves.
 
-Everything is a function of the frame index and the seed, so any frame can be rendered on its own.
+Every frame is a function of its index and the seed alone, so any frame renders on its own.
 """
 
 from __future__ import annotations

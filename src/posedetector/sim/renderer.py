@@ -1,14 +1,10 @@
 """Ground-truth renderer: planar targets seen by a pinhole camera with OpenCV's distortion model.
 
-Inverse mapping: for every output sample we undistort the pixel to a normalized ray, intersect
-the ray with the target plane (a homography) and sample the target's texture. Anti-aliasing is
-by ``supersample`` x ``supersample`` samples per pixel, placed symmetrically about the pixel
-centre (pixel centres at integer coordinates, as OpenCV) and box-averaged, so each pixel holds
-the pattern's mean over its square footprint.
-
-The undistortion of every pixel centre (plus a one-pixel margin) is computed once per camera;
-sub-pixel rays are interpolated bilinearly from it, which is exact to ~1e-4 px for any smooth
-distortion (tested), and each target is only rendered inside its projected bounding box.
+Inverse mapping: each sample's pixel is undistorted to a normalized ray, intersected with the
+target plane (a homography) and looked up in the target's texture. Each pixel averages
+``supersample`` x ``supersample`` samples placed symmetrically about its centre (pixel centres at
+integer coordinates, as OpenCV), so it holds the pattern's mean over its square footprint. Rays are
+interpolated from the undistorted pixel centres, within 2e-3 px of direct undistortion (tested).
 """
 
 from __future__ import annotations

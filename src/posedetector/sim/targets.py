@@ -1,13 +1,12 @@
 """Planar targets the renderer can draw: markers, chessboards and ChArUco boards.
 
-Each target lives in its own plane frame (z = 0) with the same axes OpenCV uses for it, so a
-rendered pose is directly comparable with what OpenCV's detectors and ``solvePnP`` return: a
-marker has its origin at the centre, x right, y up, z out of the printed face and its corners as
-:func:`~posedetector.pose.single.marker_object_points`; boards have the frames and corners of
-:mod:`posedetector.markers.boards`, which their targets extend with a printed margin.
+Each target lives in the plane frame (z = 0) OpenCV uses for it, so a rendered pose compares
+directly with what OpenCV's detectors and ``solvePnP`` return: a marker's is centred, x right, y up,
+z out of the face, corners as :func:`~posedetector.pose.single.marker_object_points`; boards' are
+those of :mod:`posedetector.markers.boards`, extended here with a printed margin.
 
-All lengths are in mm. A texture is a float32 image in [0, 1] (0 black, 1 white) plus the affine
-map from plane mm to texture pixel coordinates (texel centres at integers, as ``cv2.remap`` wants).
+Lengths in mm. A texture is a float32 image in [0, 1] (0 black, 1 white) plus the affine map from
+plane mm to texel coordinates (texel centres at integers, as ``cv2.remap`` wants).
 """
 
 from __future__ import annotations
