@@ -304,7 +304,7 @@ class CalibrationSession:
     ) -> FrameSource:
         """The source for ``camera``: the synthetic camera shows this session's board, waved."""
         if is_synthetic(camera.source):
-            return WavingBoardSource(camera, self.spec.target(), factory)
+            return WavingBoardSource(camera, self.spec.geometry(), factory)
         return factory(camera)
 
     def open_processor(self, source: FrameSource) -> CaptureProcessor:

@@ -2,8 +2,8 @@
 
 A chessboard is given by its INNER corners (``cols`` x ``rows``, as ``findChessboardCornersSB`` and
 the original system count them); a ChArUco board by its squares (``cols`` x ``rows``, as OpenCV's
-``CharucoBoard`` counts them). Object points are in mm in OpenCV's frame for each pattern (the same
-frames :mod:`posedetector.sim.targets` renders), so a detection feeds ``calibrateCamera`` directly.
+``CharucoBoard`` counts them). Object points are in mm in OpenCV's frame for each pattern (see
+:mod:`posedetector.markers.boards`), so a detection feeds ``calibrateCamera`` directly.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import numpy as np
 from posedetector.errors import InputError
 from posedetector.geometry.camera_model import CameraModel
 from posedetector.markers import dictionaries
-from posedetector.sim.targets import CharucoTarget, ChessboardTarget
+from posedetector.markers.boards import BoardGeometry, CharucoGeometry, ChessboardGeometry
 
 CHESSBOARD = "chessboard"
 CHARUCO = "charuco"
@@ -28,10 +28,9 @@ MIN_CHARUCO_CORNERS = 6
 """A partial ChArUco view needs at least this many corners (and not all on one line) to be used."""
 
 SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE
-# Measured on rendered views with blur and noise: SB alone 0.07-0.09 px RMS from the truth, with
-# CALIB_CB_ACCURACY 0.056 px at 4x the time, SB + cornerSubPix with a window of 0.35 of the corner
-# spacing 0.037 px at no extra cost.
+# SB then cornerSubPix beats CALIB_CB_ACCURACY, at a quarter of its time (docs/calibration.md).
 SUBPIX_WINDOW = 0.35
+"""cornerSubPix's half-window as a fraction of the smallest corner spacing."""
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-4)
 
 
@@ -97,22 +96,22 @@ class PatternSpec:
 
     def object_points(self) -> np.ndarray:
         """(N, 3) corners in mm in OpenCV's frame for the pattern, indexed by corner id."""
-        return self.target().corners_mm()
+        return self.geometry().corners_mm()
 
-    def target(self) -> ChessboardTarget | CharucoTarget:
-        """The same board for the renderer (:mod:`posedetector.sim`)."""
+    def geometry(self) -> BoardGeometry:
+        """The board's geometry (what the synthetic board source and the renderer draw, too)."""
         if self.kind == CHESSBOARD:
-            return ChessboardTarget(self.cols, self.rows, self.square_mm)
-        return CharucoTarget(
+            return ChessboardGeometry(self.cols, self.rows, self.square_mm)
+        return CharucoGeometry(
             self.cols, self.rows, self.square_mm, float(self.marker_mm or 0), self.dictionary, self.legacy
         )
 
     def board(self) -> cv2.aruco.CharucoBoard:
-        """OpenCV's ChArUco board (ChArUco only)."""
-        t = self.target()
-        if not isinstance(t, CharucoTarget):
+        """OpenCV's ChArUco board; raises ``ValueError`` for a chessboard."""
+        geometry = self.geometry()
+        if not isinstance(geometry, CharucoGeometry):
             raise ValueError("a chessboard has no ChArUco board")
-        return t.board()
+        return geometry.board()
 
     def describe(self) -> str:
         if self.kind == CHESSBOARD:
@@ -271,13 +270,11 @@ _ALONG = (-0.15, 0.0, 0.15)
 def edge_sharpness_px(gray: np.ndarray, det: Detection, spec: PatternSpec) -> float | None:
     """Median width in px over which the board's black-white edges rise from 10 % to 90 %.
 
-    The same measure as ``cv2.estimateChessboardSharpness`` (which needs a complete chessboard), taken
-    on the edge between every two neighbouring corners found, so it also works on partial ChArUco
-    views. Each profile runs along the grid's other axis, from inside one square to inside its
-    neighbour (so it stays within the two squares however skewed they look, and clear of ChArUco
-    markers), and its width is converted to the distance across the edge. A sharp print seen by a
-    decent webcam measures 1.5-3 px; optical and motion blur make it wider. None if no edge was long
-    enough to measure.
+    The measure of ``cv2.estimateChessboardSharpness`` (which needs a complete chessboard), taken on
+    the edge between every two neighbouring corners found, so partial ChArUco views work too. Each
+    profile runs along the grid's other axis, from inside one square to inside its neighbour (within
+    the two squares however skewed, clear of ChArUco markers); its width is converted to the distance
+    across the edge. None if no edge of at least ``MIN_EDGE_PX`` with enough contrast was found.
     """
     gx, _ = spec.grid
     pos = {int(i): k for k, i in enumerate(det.ids)}

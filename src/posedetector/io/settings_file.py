@@ -9,8 +9,8 @@ Where it is, first match wins:
                                ``~/.config``
 =============================  ==================================================================
 
-It holds the camera (:class:`~posedetector.settings.CameraSettings`), the markers to detect
-(:class:`~posedetector.settings.TagSettings`), the tag generator's form, the calibration board, the
+It holds the camera (:class:`~posedetector.io.settings.CameraSettings`), the markers to detect
+(:class:`~posedetector.io.settings.TagSettings`), the tag generator's form, the calibration board, the
 pan-tilt connection and, per camera, the calibration file to use. Calibrations themselves stay in their
 own files (see :mod:`posedetector.io.calibration_files`); the settings only point at them.
 
@@ -35,7 +35,7 @@ from posedetector.errors import InputError, PoseDetectorError
 from posedetector.io.files import replace_atomically
 from posedetector.io.settings import CameraSettings, TagSettings
 from posedetector.markers import dictionaries
-from posedetector.tags.sheets import FORMATS, PAPER_MM
+from posedetector.tags import FORMATS, PAPER_MM
 
 SETTINGS_ENV = "POSEDETECTOR_SETTINGS"
 SCHEMA_VERSION = 1

@@ -1,12 +1,11 @@
 """A calibration board waved in front of the synthetic camera, as a person does when calibrating.
 
-The board holds still at a random pose for a moment, then moves smoothly (eased position, slerped
-rotation) to the next one: poses cover the whole image including its corners, tilt up to
-``max_tilt_deg`` about a random axis in the board plane, and spin a little in the plane. Some poses
-are partly out of view and, for ChArUco boards, a hand may cover part of the board. Frames get the
-camera's optical blur and noise plus motion blur along the board's image motion while it moves.
+The board holds still at a random pose, then moves smoothly (eased position, slerped rotation) to
+the next: poses cover the whole image including its corners, tilt up to ``max_tilt_deg`` and spin a
+little in the board plane; some are partly out of view, and a hand may cover part of a ChArUco
+board. Frames get the camera's blur and noise, plus motion blur while the board moves.
 
-Everything is a function of the frame index and the seed, so any frame can be rendered on its own.
+Every frame is a function of its index and the seed alone, so any frame renders on its own.
 """
 
 from __future__ import annotations
@@ -22,9 +21,7 @@ from posedetector.geometry.transforms import matrix_to_rvec, rvec_to_matrix
 from posedetector.sim.effects import Effects, apply_camera, clutter_background, lighting_field, to_uint8
 from posedetector.sim.renderer import Placement, Renderer
 from posedetector.sim.scene import default_camera
-from posedetector.sim.targets import CharucoTarget, ChessboardTarget
-
-BoardTarget = ChessboardTarget | CharucoTarget
+from posedetector.sim.targets import BoardTarget, CharucoTarget, ChessboardTarget
 
 
 @dataclass(frozen=True)
@@ -57,7 +54,7 @@ class WavingBoard:
     ``exposure_s`` sets the motion blur.
     """
 
-    target: BoardTarget = field(default_factory=lambda: ChessboardTarget(9, 6, 25.0))
+    target: BoardTarget = field(default_factory=ChessboardTarget)
     camera: CameraModel = field(default_factory=default_camera)
     effects: Effects = field(default_factory=Effects)
     fps: float = 30.0

@@ -16,9 +16,10 @@ from collections.abc import Callable, Iterator
 import numpy as np
 
 from posedetector.io.settings import CameraSettings
-from posedetector.sim.boards import BoardTarget, WavingBoard
+from posedetector.markers.boards import BoardGeometry, ChessboardGeometry
+from posedetector.sim.boards import WavingBoard
 from posedetector.sim.scene import default_camera
-from posedetector.sim.targets import CharucoTarget, ChessboardTarget
+from posedetector.sim.targets import CharucoTarget, board_target
 from posedetector.sources.base import Frame, FrameSource, RenderedSource, SceneHints, SourceInfo
 from posedetector.sources.spec import SYNTHETIC_BOARD, SourceSpec
 
@@ -51,14 +52,14 @@ class SyntheticBoardSource(RenderedSource):
     """
 
     def __init__(
-        self, settings: CameraSettings, target: BoardTarget | None = None, scene: WavingBoard | None = None
+        self, settings: CameraSettings, target: BoardGeometry | None = None, scene: WavingBoard | None = None
     ) -> None:
         self.settings = settings
         seed = SourceSpec.parse(settings.source).number
         if scene is None:
             w, h = (settings.width, settings.height) if settings.width and settings.height else (1280, 720)
             scene = WavingBoard(
-                target or ChessboardTarget(9, 6, 25.0),
+                board_target(target or ChessboardGeometry()),
                 default_camera(w, h),
                 fps=settings.fps or 30.0,
                 seed=seed,
@@ -102,7 +103,7 @@ class WavingBoardSource(FrameSource):
     CLOCK_SIZE = (16, 16)
 
     def __init__(
-        self, camera: CameraSettings, target: BoardTarget, factory: Callable[[CameraSettings], FrameSource]
+        self, camera: CameraSettings, target: BoardGeometry, factory: Callable[[CameraSettings], FrameSource]
     ) -> None:
         seed = SourceSpec.parse(camera.source).number  # the marker camera's seed seeds the board
         board_camera = CameraSettings(
