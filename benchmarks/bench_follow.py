@@ -25,8 +25,8 @@ from posedetector.pantilt import ControllerConfig, FollowController, make_driver
 from posedetector.pantilt.follow_loop import FollowLoop
 from posedetector.pantilt.sim.device import SimClock, SimLine, SimMaestro
 from posedetector.pantilt.sim.pty import PtySimulator
+from posedetector.pantilt.sim.scene import PanTiltCameraSource, PanTiltScene
 from posedetector.pipeline import PosePipeline
-from posedetector.sim.pantilt_scene import PanTiltCameraSource, PanTiltScene
 
 FIRMWARE = Path(__file__).resolve().parents[1] / "firmware"
 

@@ -13,9 +13,10 @@ import numpy as np
 
 from posedetector.geometry.camera_model import CameraModel
 from posedetector.geometry.transforms import rvec_to_matrix
+from posedetector.markers.boards import marker_object_points
+from posedetector.pantilt.sim.scene import MountTruth
 from posedetector.pipeline import FrameResult
-from posedetector.pose.single import MarkerPose, marker_object_points, solve_marker_pose
-from posedetector.sim.pantilt_scene import MountTruth
+from posedetector.pose.single import MarkerPose, solve_marker_pose
 from posedetector.sources.base import Frame
 
 

@@ -16,14 +16,14 @@ from posedetector.pantilt.controller import Observation
 from posedetector.pantilt.follow_loop import FollowLoop, FollowStep
 from posedetector.pantilt.kinematics import bearing_deg
 from posedetector.pantilt.sim.device import SimClock
-from posedetector.pipeline import PosePipeline
-from posedetector.sim.pantilt_scene import (
+from posedetector.pantilt.sim.scene import (
     BearingPath,
     MountMechanics,
     PanTiltCameraSource,
     PanTiltScene,
     Waypoint,
 )
+from posedetector.pipeline import PosePipeline
 
 FPS = 30.0
 LATENCY_FRAMES = 2

@@ -1,7 +1,7 @@
 """The follow session (eye-in-hand) of ``posedetector follow`` and of the TUI's Follow screen (no Textual).
 
 :class:`FollowSession` is one run: the driver from :func:`~posedetector.pantilt.make_driver`, the camera
-(the synthetic camera riding the pan-tilt, :class:`~posedetector.sim.pantilt_scene.PanTiltCameraSource`,
+(the synthetic camera riding the pan-tilt, :class:`~posedetector.pantilt.sim.scene.PanTiltCameraSource`,
 which shares simulated time with a simulated board; or a real one from the caller's factory), the pose
 pipeline and :class:`~posedetector.pantilt.follow_loop.FollowLoop`. :meth:`~FollowSession.open` connects
 to the board and opens the camera, :meth:`~FollowSession.steps` runs the loop (one
@@ -40,8 +40,8 @@ from posedetector.pantilt.controller import ControllerConfig, FollowController, 
 from posedetector.pantilt.errors import PanTiltError
 from posedetector.pantilt.follow_loop import ExitAction, FollowLoop, FollowStep, safe_stop
 from posedetector.pantilt.sim.device import SimClock
+from posedetector.pantilt.sim.scene import PanTiltCameraSource, PanTiltScene, follow_camera
 from posedetector.pipeline import PosePipeline
-from posedetector.sim.pantilt_scene import PanTiltCameraSource, PanTiltScene, follow_camera
 from posedetector.sources.base import Frame, FrameSource, SourceInfo
 from posedetector.sources.spec import SourceSpec, is_synthetic
 

@@ -1,1 +1,1 @@
-"""Simulated pan-tilt boards: the device model, pyserial's sim:// URL and a pty."""
+"""Simulated pan-tilt boards (device model, pyserial's sim:// URL, a pty) and a camera riding one."""
