@@ -21,9 +21,9 @@ from posedetector.evaluation.truth import (
 )
 from posedetector.geometry.transforms import matrix_to_rvec, rot_x, rot_y
 from posedetector.io.settings import TagSettings
+from posedetector.markers.boards import marker_object_points
 from posedetector.markers.refine.edges import EdgeRefiner, _level_planes
 from posedetector.pipeline import PosePipeline
-from posedetector.pose.single import marker_object_points
 from posedetector.sim.effects import Effects, apply_camera, to_uint8
 from posedetector.sim.renderer import Placement, Renderer
 from posedetector.sim.scene import FACING_CAMERA, default_camera

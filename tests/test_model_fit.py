@@ -13,10 +13,10 @@ from posedetector.evaluation.truth import accuracy_frames, evaluate
 from posedetector.geometry.transforms import matrix_to_rvec, rot_x, rvec_to_matrix
 from posedetector.io.settings import TagSettings
 from posedetector.markers import dictionaries
+from posedetector.markers.boards import marker_object_points
 from posedetector.markers.detector import MarkerDetector
 from posedetector.markers.refine.model import MARGIN_CELLS, ModelRefiner, _Crop, _homography, render, template
 from posedetector.pipeline import PosePipeline
-from posedetector.pose.single import marker_object_points
 from posedetector.sim.effects import Effects, apply_camera, to_uint8
 from posedetector.sim.renderer import Placement, Renderer
 from posedetector.sim.scene import FACING_CAMERA, default_camera

@@ -13,9 +13,9 @@ from posedetector.cli import main
 from posedetector.errors import InputError
 from posedetector.geometry.transforms import matrix_to_rvec, rot_x, rot_y, rvec_to_matrix
 from posedetector.io.settings import TagSettings
+from posedetector.markers.boards import marker_object_points
 from posedetector.pipeline import PosePipeline
 from posedetector.pose.objects import RigidObject, load_object
-from posedetector.pose.single import marker_object_points
 from posedetector.sim.effects import Effects, apply_camera, to_uint8
 from posedetector.sim.renderer import Placement, Renderer
 from posedetector.sim.scene import default_camera

@@ -16,8 +16,9 @@ from posedetector.geometry.transforms import (
     rvec_to_matrix,
 )
 from posedetector.io.settings import TagSettings
+from posedetector.markers.boards import marker_object_points
 from posedetector.pipeline import PosePipeline
-from posedetector.pose.single import MarkerPose, marker_object_points
+from posedetector.pose.single import MarkerPose
 from posedetector.sim.effects import Effects, apply_camera, to_uint8
 from posedetector.sim.renderer import Placement, Renderer
 from posedetector.sim.scene import FACING_CAMERA, default_camera

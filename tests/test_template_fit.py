@@ -10,11 +10,11 @@ from posedetector.evaluation.truth import accuracy_frames
 from posedetector.geometry.camera_model import CameraModel
 from posedetector.geometry.transforms import matrix_to_rvec, rot_x, rot_y
 from posedetector.markers import dictionaries
+from posedetector.markers.boards import marker_object_points
 from posedetector.markers.detector import MarkerDetector
 from posedetector.markers.refine.edges import CONTOUR_INSET_PX, _expand
 from posedetector.markers.refine.model import ModelRefiner
 from posedetector.markers.refine.template import TemplateRefiner
-from posedetector.pose.single import marker_object_points
 from posedetector.sim.effects import Effects, apply_camera, to_uint8
 from posedetector.sim.renderer import Placement, Renderer
 from posedetector.sim.scene import FACING_CAMERA, default_camera

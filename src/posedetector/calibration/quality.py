@@ -28,7 +28,7 @@ from posedetector.calibration.solve import ModelOptions, Solution, solve, view_r
 from posedetector.calibration.views import CalibrationError, Progress
 from posedetector.geometry.camera_model import CameraModel
 from posedetector.geometry.transforms import matrix_to_rvec
-from posedetector.pose.single import marker_object_points
+from posedetector.markers.boards import marker_object_points
 
 Z95 = 1.96
 MIN_HALF_VIEWS = 4

@@ -15,8 +15,8 @@ import numpy as np
 from posedetector.geometry.camera_model import CameraModel
 from posedetector.geometry.transforms import matrix_to_rvec, rotation_angle_deg, rvec_to_matrix
 from posedetector.markers import dictionaries
+from posedetector.markers.boards import marker_object_points
 from posedetector.markers.detector import OPENCV_REFINEMENTS
-from posedetector.pose.single import marker_object_points
 from posedetector.sim.effects import Effects, apply_camera, clutter_background, lighting_field, to_uint8
 from posedetector.sim.renderer import Placement, Renderer
 from posedetector.sim.scene import FACING_CAMERA, default_camera

@@ -1,12 +1,14 @@
-"""Geometry of printed calibration boards: chessboards and OpenCV's ChArUco boards.
+"""Geometry of what is printed: a square marker, chessboards and OpenCV's ChArUco boards.
 
-Object points are in mm in the board's plane frame (z = 0), the frame OpenCV's detectors and
-``calibrateCamera`` use for it:
+Object points are in mm in the target's plane frame (z = 0), the frame OpenCV's detectors,
+``solvePnP`` and ``calibrateCamera`` use for it:
 
+- marker: origin at its centre, x right, y up, z out of the face; corner 0 (top-left) at
+  (-L/2, L/2, 0), then clockwise;
 - chessboard: origin at the first inner corner, x along a row, y down the columns;
 - ChArUco: OpenCV's board frame, origin at the board's top-left outer corner, x right, y down.
 
-Calibration detects and solves with these; the simulator renders the same boards from them.
+Pose, calibration and the simulator all take their object points from here.
 """
 
 from __future__ import annotations
@@ -17,6 +19,15 @@ import cv2
 import numpy as np
 
 from posedetector.markers import dictionaries
+
+
+def marker_object_points(side_mm: float) -> np.ndarray:
+    """(4, 3) corners (mm) of a marker of side ``side_mm`` in its own frame.
+
+    OpenCV's order (top-left, then clockwise), as ``SOLVEPNP_IPPE_SQUARE`` requires.
+    """
+    h = side_mm / 2.0
+    return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
 
 
 @dataclass(frozen=True)

@@ -30,8 +30,8 @@ from posedetector.errors import InputError
 from posedetector.geometry.camera_model import CameraModel
 from posedetector.geometry.transforms import euler_zyx_deg, rvec_to_matrix
 from posedetector.markers import dictionaries
+from posedetector.markers.boards import marker_object_points
 from posedetector.markers.detector import Detection
-from posedetector.pose.single import marker_object_points
 
 
 @dataclass(frozen=True)

@@ -17,12 +17,7 @@ import numpy as np
 
 from posedetector.geometry.camera_model import CameraModel
 from posedetector.geometry.transforms import euler_zyx_deg, rotation_angle_deg, rvec_to_matrix
-
-
-def marker_object_points(side_mm: float) -> np.ndarray:
-    """(4, 3) corners in the marker frame in OpenCV's order, as ``SOLVEPNP_IPPE_SQUARE`` requires."""
-    h = side_mm / 2.0
-    return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+from posedetector.markers.boards import marker_object_points
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,7 @@
 
 Each target lives in the plane frame (z = 0) OpenCV uses for it, so a rendered pose compares
 directly with what OpenCV's detectors and ``solvePnP`` return: a marker's is centred, x right, y up,
-z out of the face, corners as :func:`~posedetector.pose.single.marker_object_points`; boards' are
+z out of the face, corners as :func:`~posedetector.markers.boards.marker_object_points`; boards' are
 those of :mod:`posedetector.markers.boards`, extended here with a printed margin.
 
 Lengths in mm. A texture is a float32 image in [0, 1] (0 black, 1 white) plus the affine map from
@@ -18,8 +18,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from posedetector.markers import dictionaries
-from posedetector.markers.boards import BoardGeometry, CharucoGeometry, ChessboardGeometry
-from posedetector.pose.single import marker_object_points
+from posedetector.markers.boards import (
+    BoardGeometry,
+    CharucoGeometry,
+    ChessboardGeometry,
+    marker_object_points,
+)
 
 MAX_TEXTURE_PX = 8192
 
