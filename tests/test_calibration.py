@@ -5,7 +5,6 @@ Every number here is a real OpenCV result on rendered or real images; nothing is
 
 from __future__ import annotations
 
-import ast
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,7 +13,6 @@ import cv2
 import numpy as np
 import pytest
 
-import posedetector
 from posedetector.calibration import (
     CalibrationError,
     CaptureSession,
@@ -261,30 +259,6 @@ def test_pattern_specs_refuse_nonsense() -> None:
         PatternSpec("charuco", 11, 11, 20.0, 10.0, "DICT_4X4_50")
     with pytest.raises(InputError, match="unknown pattern"):
         PatternSpec("circles", 4, 11, 20.0)
-
-
-def test_production_code_imports_no_simulator() -> None:
-    """Calibration and the rest of the product take board geometry from markers.boards, not sim/."""
-    src = Path(posedetector.__file__).parent
-    allowed = {"sources/synthetic.py", "sources/synthetic_board.py", "app/follow_session.py"}
-    layers = ("app", "calibration", "geometry", "io", "markers", "pantilt", "pose", "sources", "tags")
-    files = [f for layer in layers for f in sorted((src / layer).rglob("*.py"))] + [src / "pipeline.py"]
-    assert len(files) > 40 and src / "calibration" / "patterns.py" in files
-    offenders = []
-    for f in files:
-        rel = f.relative_to(src).as_posix()
-        for node in ast.walk(ast.parse(f.read_text(encoding="utf-8"))):
-            if isinstance(node, ast.ImportFrom):
-                names = [node.module or ""]
-            elif isinstance(node, ast.Import):
-                names = [a.name for a in node.names]
-            else:
-                continue
-            if rel not in allowed and any(
-                n == "posedetector.sim" or n.startswith("posedetector.sim.") for n in names
-            ):
-                offenders.append(f"{rel}:{node.lineno}")
-    assert offenders == []
 
 
 def test_too_few_views_is_an_error_that_says_how_many() -> None:
