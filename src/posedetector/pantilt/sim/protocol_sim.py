@@ -46,7 +46,7 @@ def parse_sim_url(url: str) -> tuple[str, dict[str, Any], Faults]:
 
 
 class Serial(SerialBase):
-    """A pyserial port whose other end is a :class:`~posedetector.pantilt.sim.SimDevice` in this process.
+    """A pyserial port whose other end is a :class:`~posedetector.pantilt.sim.device.SimDevice` here.
 
     Replies are ready as soon as a command is written; reads wait (wall clock) up to the timeout
     only when the device stays silent, as a real port would.

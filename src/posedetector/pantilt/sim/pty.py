@@ -1,7 +1,7 @@
 """A simulated board on a pseudo-terminal, for end-to-end tests of the real serial path.
 
 The driver opens the pty's slave (``/dev/pts/N``) as it would ``/dev/ttyACM0``; a thread serves
-the master side with a :class:`~posedetector.pantilt.sim.SimDevice`. Like an Arduino, the device
+the master side with a :class:`~posedetector.pantilt.sim.device.SimDevice`. Like an Arduino, the device
 reboots when the port is opened (it notices the slave side opening and closing) and sends its
 banner after ``boot_s``. :meth:`PtySimulator.unplug` closes the master, so the driver's next read
 or write fails exactly as with a pulled USB cable (EIO).

@@ -336,7 +336,7 @@ class DetectScreen(CalibrationChoices, LiveScreen):
         return super().check_action(action, parameters)
 
     def action_save_frame(self) -> None:
-        """Save the frame on screen at full size, markers drawn by :func:`posedetector.draw.annotate`."""
+        """The frame on screen, full size, drawn by :func:`~posedetector.app.overlay.annotate`."""
         if self.last_result is None or self.processor is None:
             self.hint("No frame to save yet.", error=True)
             return

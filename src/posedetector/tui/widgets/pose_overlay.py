@@ -12,11 +12,11 @@ from posedetector.pipeline import FrameResult
 from posedetector.tui.widgets.preview import BGR, Overlay
 
 AXIS_COLOURS: tuple[BGR, BGR, BGR] = ((0, 0, 255), (0, 255, 0), (255, 0, 0))
-"""x red, y green, z blue (BGR), as :func:`posedetector.draw.annotate` draws them."""
+"""x red, y green, z blue (BGR), as :func:`posedetector.app.overlay.annotate` draws them."""
 
 
 def pose_overlay(result: FrameResult, camera: CameraModel, axis_fraction: float = 0.6) -> Overlay:
-    """What :func:`~posedetector.draw.annotate` draws (outline, corner 0, axes, id), as a preview overlay."""
+    """What :func:`~posedetector.app.overlay.annotate` draws (outline, corner 0, axes, id) as an overlay."""
     overlay = Overlay()
     for m in result.markers:
         overlay.lines.append((m.corners_px, (0, 255, 0), True))
