@@ -11,7 +11,7 @@ from posedetector.geometry.camera_model import CameraModel
 from posedetector.geometry.transforms import matrix_to_rvec, rot_x, rot_y
 from posedetector.markers import dictionaries
 from posedetector.markers.detector import MarkerDetector
-from posedetector.markers.refine.edges import CONTOUR_INSET_PX, _expand
+from posedetector.markers.refine.common import CONTOUR_INSET_PX, expand
 from posedetector.markers.refine.model import ModelRefiner
 from posedetector.markers.refine.template import TemplateRefiner
 from posedetector.pose.single import marker_object_points
@@ -32,7 +32,7 @@ def _render(
 def _opencv_start(image: np.ndarray, camera: CameraModel) -> np.ndarray:
     """Where the ``model`` refinement starts: OpenCV's contour-fitted corners, half a pixel out."""
     (found,) = MarkerDetector("DICT_6X6_250", "model")._find(image)
-    return _expand(found[1][None], CONTOUR_INSET_PX)[0]
+    return expand(found[1][None], CONTOUR_INSET_PX)[0]
 
 
 @pytest.mark.parametrize(

@@ -10,7 +10,8 @@ import numpy as np
 
 from posedetector.geometry.camera_model import CameraModel
 from posedetector.markers import dictionaries
-from posedetector.markers.refine.edges import CONTOUR_INSET_PX, EdgeRefiner, _expand
+from posedetector.markers.refine.common import CONTOUR_INSET_PX, expand
+from posedetector.markers.refine.edges import EdgeRefiner
 from posedetector.markers.refine.model import ModelRefiner
 from posedetector.markers.refine.template import TemplateRefiner
 
@@ -145,7 +146,7 @@ class MarkerDetector:
                 todo = []
                 for k, (marker_id, c) in enumerate(found):
                     cells = dictionaries.marker_cells(self.dictionary, marker_id)
-                    fitted = self._template.refine(gray, _expand(c[None], CONTOUR_INSET_PX)[0], cells)
+                    fitted = self._template.refine(gray, expand(c[None], CONTOUR_INSET_PX)[0], cells)
                     if fitted is None:
                         todo.append(k)
                     else:

@@ -32,6 +32,16 @@ import cv2
 import numpy as np
 
 from posedetector.geometry.camera_model import CameraModel
+from posedetector.markers.refine.common import (
+    CONTOUR_INSET_PX,
+    NEXT,
+    OPPOSITE,
+    PREV,
+    expand,
+    median_rows,
+    perp,
+    unit,
+)
 
 PROFILE_SAMPLES = 21
 """Samples across each edge, from -half to +half."""
@@ -46,10 +56,6 @@ MAX_SHARE = 0.2
 """Most of a neighbouring cell's level that the unmixing will take out of a cell's (cells about as
 narrow as the blur is wide). Undoing the mixing amplifies noise by up to 1 / (1 - 3.41 share), and
 without bound as the share nears 0.29."""
-CONTOUR_INSET_PX = 0.5
-"""OpenCV's unrefined edges run through the centres of the border's outermost dark pixels, about
-half a pixel inside the true edges: the search starts this far further out."""
-
 NOISE_CORRELATION_PX = 1.0
 """Profiles closer than this along an edge share pixels (bilinear interpolation): their noise is
 not independent, so an edge counts at most one independent profile per this many px."""
@@ -77,10 +83,6 @@ def _edge_fractions(n: int) -> np.ndarray:
     return np.concatenate([[0.0], np.linspace(0.12, 0.88, n)])[None, None, :, None]
 
 
-_NEXT = np.array([1, 2, 3, 0])
-_PREV = np.array([3, 0, 1, 2])
-_OPPOSITE = np.array([2, 3, 0, 1])
-
 # Blur that mixes a share s of each neighbouring cell into the middle of a cell turns the levels x
 # of four adjacent cells into the levels read there, r = (I - s L) x, with L the Laplacian of the
 # path graph (the end cells' far neighbours taken as like themselves). L's eigenvectors do not
@@ -97,38 +99,31 @@ def _unmix(read: np.ndarray, share: np.ndarray) -> np.ndarray:
     return _EIGVEC @ (scale * (_EIGVEC.T @ read))
 
 
-def _median_rows(x: np.ndarray) -> np.ndarray:
-    """Median along the last axis (of odd length): one partition, cheaper than ``np.median``."""
-    k = x.shape[-1] // 2
-    return np.partition(x, k, axis=-1)[..., k]
-
-
 def _level_planes(
     levels: np.ndarray, used: np.ndarray, where: np.ndarray, edge_mid: np.ndarray, independent: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Grey levels ``levels`` (C, E, n), read on the profiles of each marker's four edges (where
-    ``used`` (E, n)), as one plane per marker and level: the plane at each profile (C, E, n), and
-    the variance (C, E) of each edge's mean level. ``where`` (E, n, 2) is each profile's offset
-    from its marker's centre in the image, and ``edge_mid`` (E, 2) each edge's middle's, in any
-    unit of length (the marker's half-size keeps the plane's terms near 1).
+    """Each marker's grey levels as planes across it, and the variance of each edge's level.
 
-    An edge's own profiles give it a noisy level, and a level's error moves the whole edge: at
-    480p that was the largest error in the rotation. A plane takes every profile of the marker,
-    yet follows light that changes across it. Its level at the marker's centre is the mean of
-    the four edges' medians (robust to clutter and occluders, and unbiased where noise is clipped
-    at black, which a mean of the levels is not); its slopes are least squares, from levels within
-    3 robust standard deviations of that. A marker with an edge whose own median is off the plane
-    beyond both their errors keeps each edge's own median (see SAME_LEVEL_SIGMAS). ``independent``
-    (E,) counts each edge's profiles with independent noise: nearer ones share pixels.
+    ``levels`` (C, E, n) holds C levels (the border's, the quiet zone's) read on the n profiles of
+    each of E = 4 K edges (four per marker, in order); ``used`` (E, n) marks the profiles to use.
+    ``where`` (E, n, 2) is each profile's offset from its marker's centre and ``edge_mid`` (E, 2)
+    each edge's middle's, in a unit of length near the marker's half-size; ``independent`` (E,)
+    counts each edge's profiles whose noise is independent.
+
+    Returns the planes' levels at each profile (C, E, n) and the variance (C, E) of each edge's
+    mean level. A plane's level at the marker's centre is the mean of its four edges' medians; its
+    slopes are least squares, from the used levels within 3 robust standard deviations of that. A
+    marker with an edge whose own median is off the plane beyond both their errors (see
+    SAME_LEVEL_SIGMAS) keeps, on each edge, that edge's own median instead.
     """
     c, e, n = levels.shape
     markers = e // 4
     h = levels.reshape(c, markers, 4 * n)
     d = where.reshape(markers, 4 * n, 2)
-    edge_median = _median_rows(levels).reshape(c, markers, 4)
+    edge_median = median_rows(levels).reshape(c, markers, 4)
     centre = edge_median.sum(axis=2, keepdims=True) * 0.25  # (C, markers, 1)
     dev = np.where(used.reshape(markers, 4 * n), np.abs(h - centre), np.inf)
-    inlier = (dev <= 3.0 * 1.4826 * _median_rows(dev)[..., None]).astype(np.float64)  # unused: inf
+    inlier = (dev <= 3.0 * 1.4826 * median_rows(dev)[..., None]).astype(np.float64)  # unused: inf
     # Least squares slopes; the 2x2 normal equations in closed form (numpy's batched solvers cost
     # more than the whole fit).
     weighted = inlier[..., None] * d  # (C, markers, 4n, 2)
@@ -171,17 +166,6 @@ def _cubic(pm: np.ndarray, p0: np.ndarray, p1: np.ndarray, p2: np.ndarray) -> tu
     a2 = pm / 2 - p0 + p1 / 2
     a3 = (p0 - p1) / 2 + (p2 - pm) / 6
     return a1, a2, a3
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.sqrt((v * v).sum(axis=-1, keepdims=True))
-
-
-def _perp(v: np.ndarray) -> np.ndarray:
-    """(x, y) → (y, -x): for a clockwise polygon's edge direction, the outward normal."""
-    out = np.empty_like(v)
-    out[..., 0], out[..., 1] = v[..., 1], -v[..., 0]
-    return out
 
 
 def _fit_lines(pts: np.ndarray, mask: np.ndarray, rounds: int = 3) -> tuple[np.ndarray, ...]:
@@ -239,20 +223,20 @@ def _corner_covariance(
     lines k-1 and k meet, moves by M⁻¹ (their two movements there), M the 2x2 of their normals.
     """
     k_markers = len(corners)
-    prev_n = normal[:, _PREV]
+    prev_n = normal[:, PREV]
     det = prev_n[..., 0] * normal[..., 1] - prev_n[..., 1] * normal[..., 0]  # (K, 4)
     det = np.where(np.abs(det) > 1e-12, det, 1e-12)[..., None]
     # M⁻¹'s columns: how corner k moves per unit movement of line k-1 (u), and of line k (v).
-    u, v = _perp(normal) / det, -_perp(prev_n) / det  # (K, 4, 2)
-    direction = -_perp(normal)  # along each line (any consistent sign)
-    t_prev = ((corners - centroid[:, _PREV]) * direction[:, _PREV]).sum(axis=2)  # corner k on line k-1
+    u, v = perp(normal) / det, -perp(prev_n) / det  # (K, 4, 2)
+    direction = -perp(normal)  # along each line (any consistent sign)
+    t_prev = ((corners - centroid[:, PREV]) * direction[:, PREV]).sum(axis=2)  # corner k on line k-1
     t_this = ((corners - centroid) * direction).sum(axis=2)  # corner k on line k
-    own_prev = var_offset[:, _PREV] + t_prev**2 * var_angle[:, _PREV]
+    own_prev = var_offset[:, PREV] + t_prev**2 * var_angle[:, PREV]
     own_this = var_offset + t_this**2 * var_angle
-    shared = var_offset + t_this * t_prev[:, _NEXT] * var_angle  # line k, seen from corners k and k+1
+    shared = var_offset + t_this * t_prev[:, NEXT] * var_angle  # line k, seen from corners k and k+1
     diag = u[..., :, None] * u[..., None, :] * own_prev[..., None, None]
     diag += v[..., :, None] * v[..., None, :] * own_this[..., None, None]
-    off = v[..., :, None] * u[:, _NEXT, None, :] * shared[..., None, None]  # (K, 4, 2, 2): corners k, k+1
+    off = v[..., :, None] * u[:, NEXT, None, :] * shared[..., None, None]  # (K, 4, 2, 2): corners k, k+1
     cov = np.zeros((k_markers, 8, 8))
     for k in range(4):
         a, b = 2 * k, 2 * ((k + 1) % 4)
@@ -285,7 +269,7 @@ def _intersect_adjacent(normal: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, 
 
     ``normal`` is (K, 4, 2), ``c`` (K, 4).
     """
-    n1, c1 = normal[:, _PREV], c[:, _PREV]
+    n1, c1 = normal[:, PREV], c[:, PREV]
     det = n1[..., 0] * normal[..., 1] - n1[..., 1] * normal[..., 0]
     good = np.abs(det) > 1e-9
     det = np.where(good, det, 1.0)
@@ -293,17 +277,6 @@ def _intersect_adjacent(normal: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, 
     out[..., 0] = (c1 * normal[..., 1] - n1[..., 1] * c) / det
     out[..., 1] = (n1[..., 0] * c - c1 * normal[..., 0]) / det
     return out, good.all(axis=1)
-
-
-def _expand(corners: np.ndarray, px: float) -> np.ndarray:
-    """Corners (K, 4, 2) of the quadrilaterals whose edges lie ``px`` outside those of ``corners``.
-
-    Two lines with unit normals n1, n2 each moved d along their normal meet d (n1 + n2) / (1 + n1·n2)
-    from where they met (convex corners: n1·n2 > -1).
-    """
-    normal = _unit(_perp(corners[:, _NEXT] - corners))
-    prev = normal[:, _PREV]
-    return corners + px * (prev + normal) / (1.0 + (prev * normal).sum(axis=2, keepdims=True))
 
 
 class EdgeRefiner:
@@ -348,7 +321,7 @@ class EdgeRefiner:
             return []
         gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
         corners = np.stack([np.asarray(c, dtype=np.float64).reshape(4, 2) for c in corners_px])  # (K, 4, 2)
-        side = np.sqrt(((corners[:, _NEXT] - corners) ** 2).sum(axis=2))  # (K, 4) px
+        side = np.sqrt(((corners[:, NEXT] - corners) ** 2).sum(axis=2))  # (K, 4) px
         cell_px = side.mean(axis=1) / cells
         # Cells under 2 px cannot be measured; a degenerate quadrilateral not at all.
         usable = np.flatnonzero(np.isfinite(side).all(axis=1) & (side.min(axis=1) >= 2.0) & (cell_px >= 2.0))
@@ -357,7 +330,7 @@ class EdgeRefiner:
             return out
         corners, cell_px = corners[usable], cell_px[usable]
         longest_px = float(side[usable].max())
-        expanded = self._undistort(_expand(corners, CONTOUR_INSET_PX))
+        expanded = self._undistort(expand(corners, CONTOUR_INSET_PX))
         und, ok, cov = self._refine_once(gray, expanded, cells, longest_px)
         refined = self._distort(und)
         # A corner that jumped means the edges were not what we thought: keep the caller's corners.
@@ -385,8 +358,8 @@ class EdgeRefiner:
         # curved like the edge in the image. With each, a point a small step out along the straight
         # edge's normal: the profile's direction, and how far a pixel along it goes in straight-line
         # coordinates, so the measured edge points need no (iterative) undistortion.
-        edge_und = und[:, :, None, :] * (1 - t) + und[:, _NEXT][:, :, None, :] * t  # (K, 4, n+1, 2)
-        normal_und = _unit(_perp(und[:, _NEXT] - und))[:, :, None, :]  # (K, 4, 1, 2)
+        edge_und = und[:, :, None, :] * (1 - t) + und[:, NEXT][:, :, None, :] * t  # (K, 4, n+1, 2)
+        normal_und = unit(perp(und[:, NEXT] - und))[:, :, None, :]  # (K, 4, 1, 2)
         eps = 1.0 / self.camera.fx if self.camera is not None else 1.0
         px = self._distort(np.concatenate([edge_und, edge_und[:, :, 1:] + eps * normal_und], axis=2))
         corners, on_edge, stepped = px[:, :, 0], px[:, :, 1 : n + 1], px[:, :, n + 1 :]
@@ -397,8 +370,8 @@ class EdgeRefiner:
         normal = step_px / (eps * px_per_und[..., None])  # (K, 4, n, 2) unit, outwards
         # Under perspective the border is thinner across some edges than others: each edge's cell
         # width is its distance to the opposite edge over the cells between them.
-        mids = (corners + corners[:, _NEXT]) / 2.0
-        across = np.abs(((mids[:, _OPPOSITE] - mids) * normal[:, :, n // 2]).sum(axis=2))
+        mids = (corners + corners[:, NEXT]) / 2.0
+        across = np.abs(((mids[:, OPPOSITE] - mids) * normal[:, :, n // 2]).sum(axis=2))
         cell = across / cells  # (K, 4) px
         # Long enough to reach the middle of the next cell on both sides, wherever the edge is.
         half = np.minimum(np.maximum(1.5 * cell + 1.0, 2.0), MAX_HALF_PX)
@@ -410,7 +383,7 @@ class EdgeRefiner:
             on_edge[..., 1, None] + s_ * normal[..., 1, None],
         ).reshape(e, n, m)
         # At most one profile per NOISE_CORRELATION_PX of edge is independent.
-        length_px = (_SPAN * np.sqrt(((corners[:, _NEXT] - corners) ** 2).sum(axis=2))).reshape(e)
+        length_px = (_SPAN * np.sqrt(((corners[:, NEXT] - corners) ** 2).sum(axis=2))).reshape(e)
         independent = np.maximum(np.minimum(n, length_px / NOISE_CORRELATION_PX), 2.0)
         # Where each profile, and each edge's middle, is from its marker's centre (for the levels).
         half_size = 0.5 * longest_px
@@ -494,14 +467,14 @@ class EdgeRefiner:
         # First the crossing nearest the expected edge, of the level half-way between those read
         # half a cell either side of it.
         border_and_quiet = at(_HALF_CELLS[1:3, None] * half_cell).reshape(2, e, n)
-        level = np.repeat(_median_rows(border_and_quiet).sum(axis=0), n) / 2
+        level = np.repeat(median_rows(border_and_quiet).sum(axis=0), n) / 2
         seg, found, u = crossing(level, np.full(e * n, (m - 2) / 2))  # the middle: the expected edge
         pos = np.where(found, s0 + (seg + u) * h, 0.0)
         i = base + seg
         slope = (flat[i + 1] - flat[i]) / h  # grey/px
         # Then the levels of the four cells, read in their middles either side of that crossing.
         read = at(pos + _HALF_CELLS[:, None] * half_cell).reshape(4, e, n).transpose(1, 0, 2)  # (E, 4, n)
-        typical = _median_rows(read)[..., None]  # (E, 4, 1)
+        typical = median_rows(read)[..., None]  # (E, 4, 1)
         f = found.reshape(e, n)
         steepest = (slope.reshape(e, n) * f).sum(axis=1) / np.maximum(f.sum(axis=1), 1)  # grey/px
         share = np.zeros(e)

@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 
 from posedetector.geometry.camera_model import CameraModel
-from posedetector.markers.refine.edges import _NEXT, _OPPOSITE  # a quadrilateral's next and opposite corners
+from posedetector.markers.refine.common import NEXT, OPPOSITE
 
 ITERATIONS = 6
 """Most Gauss-Newton steps from the edge-fitted corners (they start within a few hundredths of a
@@ -92,13 +92,13 @@ def _homography(corners: np.ndarray, n: int) -> np.ndarray:
 
 def _across(corners: np.ndarray) -> np.ndarray:
     """Widths (4,) of a quadrilateral across each side: from its middle to the opposite side's, px."""
-    mids = (corners + corners[_NEXT]) / 2.0
-    return np.sqrt(((mids - mids[_OPPOSITE]) ** 2).sum(axis=1))
+    mids = (corners + corners[NEXT]) / 2.0
+    return np.sqrt(((mids - mids[OPPOSITE]) ** 2).sum(axis=1))
 
 
 def _sides(corners: np.ndarray) -> np.ndarray:
     """Lengths (4,) of a quadrilateral's sides, px."""
-    return np.sqrt(((corners - corners[_NEXT]) ** 2).sum(axis=1))
+    return np.sqrt(((corners - corners[NEXT]) ** 2).sum(axis=1))
 
 
 def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:

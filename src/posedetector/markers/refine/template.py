@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 
 from posedetector.geometry.camera_model import CameraModel
-from posedetector.markers.refine.edges import _median_rows
+from posedetector.markers.refine.common import median_rows
 from posedetector.markers.refine.model import MARGIN_CELLS, ModelRefiner, template
 
 MAX_ITERATIONS = 6
@@ -281,7 +281,7 @@ class TemplateRefiner:
             s32 = sol.astype(np.float32)
             residual = obs - s32 @ rows
             used = np.abs(residual if weight is None else residual[weight > 0])
-            noise = 1.4826 * float(_median_rows(used)) + 1e-6
+            noise = 1.4826 * float(median_rows(used)) + 1e-6
             # Robust weights: Huber at 2 robust σ; far outliers (an occluder, a reflection) dropped.
             z = np.abs(residual)
             z *= np.float32(0.5 / noise)
@@ -319,7 +319,7 @@ class TemplateRefiner:
             return None
         # The model describes the picture: on the marker's edges its residual is about the noise.
         # A sharpened or compressed photo leaves halos of a tenth of the contrast there.
-        if float(_median_rows(np.abs(residual[busy]))) > MISMATCH * float(levels[5]):  # levels[5]: contrast
+        if float(median_rows(np.abs(residual[busy]))) > MISMATCH * float(levels[5]):  # levels[5]: contrast
             return None
         self._sigma_px = sigma
         if abs(d_sigma) > REDRAW_SIGMA_PX and redrawn < MAX_REDRAWS:
