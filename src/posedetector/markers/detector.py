@@ -10,28 +10,16 @@ import numpy as np
 
 from posedetector.geometry.camera_model import CameraModel
 from posedetector.markers import dictionaries
-from posedetector.markers.refine.common import CONTOUR_INSET_PX, expand
-from posedetector.markers.refine.edges import EdgeRefiner
-from posedetector.markers.refine.model import ModelRefiner
-from posedetector.markers.refine.template import TemplateRefiner
+from posedetector.markers.refine.common import corner_sigma_px
+from posedetector.markers.refine.registry import REGISTRY, CornerRefiner
 
 Refinement = Literal["edges", "model", "none", "subpix", "contour", "apriltag"]
-# OpenCV's own refinements; "edges" is ours (markers.refine.edges) on top of unrefined corners, and
-# "model" fits the decoded marker to its pixels: from OpenCV's corners (posedetector.markers.refine.template),
-# or where that gives up, from the edges' corners (posedetector.markers.refine.model).
+"""A corner refinement's name: see :mod:`posedetector.markers.refine.registry`."""
+REFINEMENTS: tuple[str, ...] = tuple(REGISTRY)
 OPENCV_REFINEMENTS: dict[str, int] = {
-    "none": cv2.aruco.CORNER_REFINE_NONE,
-    "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
-    "contour": cv2.aruco.CORNER_REFINE_CONTOUR,
-    "apriltag": cv2.aruco.CORNER_REFINE_APRILTAG,
+    name: REGISTRY[name].opencv_method for name in ("none", "subpix", "contour", "apriltag")
 }
-REFINEMENTS = ("edges", "model", *OPENCV_REFINEMENTS)
-
-
-def corner_sigma_px(cov: np.ndarray | None) -> float | None:
-    """RMS standard error (px) of a corner coordinate from the corners' (8, 8) covariance px²."""
-    return None if cov is None else float(np.sqrt(np.trace(cov) / 8.0))
-
+"""OpenCV's own refinements by name (``cv2.aruco.CORNER_REFINE_*``)."""
 
 @dataclass(frozen=True)
 class Detection:
@@ -49,16 +37,12 @@ class Detection:
 
 
 def opencv_refinement(refine: Refinement) -> int:
-    """OpenCV's corner refinement under ours: none under the edge fit (it expects OpenCV's raw
-    corners); under the model refinement, lines fitted to each marker's contour, where its
-    template fit starts: half as far off as the raw corners (0.44 against 0.89 px at 480p, worst
-    corner), so a step fewer in three, for no measurable time (1.00x the raw detection's)."""
-    if refine == "model":
-        return cv2.aruco.CORNER_REFINE_CONTOUR
-    return OPENCV_REFINEMENTS.get(refine, cv2.aruco.CORNER_REFINE_NONE)
+    """OpenCV's corner refinement (``cv2.aruco.CORNER_REFINE_*``) under ``refine``: it finds the corners."""
+    return REGISTRY[refine].opencv_method
 
 
 def detector_parameters(refine: Refinement = "edges") -> cv2.aruco.DetectorParameters:
+    """OpenCV's default detector parameters with the corner refinement under ``refine``."""
     params = cv2.aruco.DetectorParameters()
     params.cornerRefinementMethod = opencv_refinement(refine)
     return params
@@ -84,10 +68,8 @@ class MarkerDetector:
         if refine not in REFINEMENTS:
             raise ValueError(f"unknown refinement {refine!r}")
         self._refine_name: Refinement = refine
-        self._cells = dictionaries.info(self.dictionary).bits + 2
-        self._refiner: EdgeRefiner | None = None  # made for the camera of the last frame
-        self._model = ModelRefiner(None)
-        self._template = TemplateRefiner(None, self._model)
+        self._refiners: dict[str, CornerRefiner] = {}
+        """By name, made at their first frame (each keeps what it carries from marker to marker)."""
         self._detector = cv2.aruco.ArucoDetector(
             dictionaries.get_dictionary(self.dictionary), params or detector_parameters(refine)
         )
@@ -131,40 +113,11 @@ class MarkerDetector:
     def _refine(
         self, gray: np.ndarray, found: list[tuple[int, np.ndarray]], camera: CameraModel | None
     ) -> list[Detection]:
-        pts = [c for _, c in found]
-        covs: list[np.ndarray | None] = [None] * len(pts)
-        refine = self.refine  # once: the TUI may switch it from its own thread
-        if refine in ("edges", "model"):
-            if self._refiner is None or self._refiner.camera is not camera:
-                self._refiner = EdgeRefiner(camera)
-                self._model = ModelRefiner(camera)
-                self._template = TemplateRefiner(camera, self._model)
-            todo = list(range(len(pts)))
-            if refine == "model":
-                # OpenCV's edges run through the border's outermost dark pixels: start half a
-                # pixel out. Where the template fit gives up, the edge fit and the model fit follow.
-                todo = []
-                for k, (marker_id, c) in enumerate(found):
-                    cells = dictionaries.marker_cells(self.dictionary, marker_id)
-                    fitted = self._template.refine(gray, expand(c[None], CONTOUR_INSET_PX)[0], cells)
-                    if fitted is None:
-                        todo.append(k)
-                    else:
-                        pts[k], covs[k] = fitted
-            if todo:
-                for k, r in zip(
-                    todo, self._refiner.refine_many(gray, [pts[k] for k in todo], self._cells), strict=True
-                ):
-                    if r is not None:
-                        pts[k], covs[k] = r
-            if refine == "model":
-                for k in todo:
-                    sigma = corner_sigma_px(covs[k])  # the edge fit's: how far the model may disagree
-                    cells = dictionaries.marker_cells(self.dictionary, found[k][0])
-                    fitted = self._model.refine(gray, pts[k], cells, sigma)
-                    if fitted is not None:
-                        pts[k], covs[k] = fitted
-        return [Detection(i, p, cov) for (i, _), p, cov in zip(found, pts, covs, strict=True)]
+        name = self.refine  # once: the TUI may switch it from its own thread
+        if name not in self._refiners:
+            self._refiners[name] = REGISTRY[name].make(self.dictionary)
+        refined = self._refiners[name].refine(gray, found, camera)
+        return [Detection(i, p, cov) for (i, _), (p, cov) in zip(found, refined, strict=True)]
 
 
 class TrackingDetector(MarkerDetector):

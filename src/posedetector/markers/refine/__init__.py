@@ -1,1 +1,2 @@
-"""Corner refinements (edge fit, template fit, model fit)."""
+"""Corner refinements: OpenCV's and the project's fits (edge, template, model) behind one protocol,
+by name in :data:`posedetector.markers.refine.registry.REGISTRY`."""
