@@ -151,15 +151,15 @@ def test_gives_up_instead_of_failing() -> None:
     image = np.random.default_rng(0).integers(0, 255, (480, 640), dtype=np.uint8)
     cells = dictionaries.marker_cells("DICT_6X6_250", 7)
     collinear = np.array([[100.0, 100.0], [150.0, 100.0], [200.0, 100.0], [250.0, 100.0]])
-    assert refiner.refine(image, collinear, cells) is None
+    assert refiner.refine(image, collinear, cells).fit is None
     with pytest.raises(np.linalg.LinAlgError):  # not a degenerate homography to fit from
         _homography(collinear, 8)
-    assert refiner.refine(image, np.full((4, 2), np.nan), cells) is None
+    assert refiner.refine(image, np.full((4, 2), np.nan), cells).fit is None
     tiny = np.array([[100.0, 100.0], [105.0, 100.0], [105.0, 105.0], [100.0, 105.0]])
-    assert refiner.refine(image, tiny, cells) is None  # cells under 2 px
+    assert refiner.refine(image, tiny, cells).fit is None  # cells under 2 px
     # Off the image's corner, on noise: no exception, and no trusted fit.
     off = np.array([[-40.0, -40.0], [20.0, -40.0], [20.0, 20.0], [-40.0, 20.0]])
-    assert refiner.refine(image, off, cells) is None
+    assert refiner.refine(image, off, cells).fit is None
 
 
 @pytest.mark.parametrize("background", [0.1, 0.6, 1.0])
@@ -218,12 +218,35 @@ def test_a_blur_wider_than_the_crop_holds_is_fitted_on_a_wider_crop() -> None:
     truth = camera.project(marker_object_points(50.0), rvec, tvec)
     (found,) = MarkerDetector("DICT_6X6_250", "edges").detect(image, camera)
     cells = dictionaries.marker_cells("DICT_6X6_250", 5)
-    fresh, primed = ModelRefiner(camera), ModelRefiner(camera)
-    primed._sigma_px = 2.2
-    first = fresh.refine(image, found.corners_px, cells)
-    second = primed.refine(image, found.corners_px, cells)
+    refiner = ModelRefiner(camera)
+    fresh = refiner.refine(image, found.corners_px, cells)
+    primed = refiner.refine(image, found.corners_px, cells, blur_px=2.2)
+    first, second = fresh.fit, primed.fit
     assert first is not None and second is not None
-    assert fresh._sigma_px == pytest.approx(primed._sigma_px, abs=0.01)
-    assert fresh._sigma_px > 2.0
-    assert np.abs(first[0] - second[0]).max() < 2e-3
-    assert np.abs(first[0] - truth).max() < 0.03
+    assert fresh.blur_px == pytest.approx(primed.blur_px, abs=0.01)
+    assert fresh.blur_px > 2.0
+    assert np.abs(first.corners_px - second.corners_px).max() < 2e-3
+    assert np.abs(first.corners_px - truth).max() < 0.03
+
+
+def test_a_refiner_carries_nothing_from_marker_to_marker() -> None:
+    # The blur a fit starts from is the caller's to pass: a refiner that just fitted a marker
+    # blurred by 2.2 px (on a crop widened for it) fits the next one as a fresh refiner does.
+    camera = default_camera(1280, 720)
+    rvec = matrix_to_rvec(rot_x(25.0) @ FACING_CAMERA)
+    tvec = np.array([-15.0, 10.0, 500.0])
+    target = MarkerTarget("DICT_6X6_250", 5, 50.0)
+    radiance = Renderer(camera, 4).render([Placement(target, rvec, tvec)], 0.6)
+    cells = dictionaries.marker_cells("DICT_6X6_250", 5)
+    rng = np.random.default_rng(4)
+    blurred = to_uint8(apply_camera(radiance, Effects(2.2, 0.0, 0.0, 0.0, False), rng))
+    sharp = to_uint8(apply_camera(radiance, Effects(0.9, 0.015, 0.012, 0.0), rng))
+    detector = MarkerDetector("DICT_6X6_250", "edges")
+    (blurred_found,), (sharp_found,) = detector.detect(blurred, camera), detector.detect(sharp, camera)
+    used = ModelRefiner(camera)
+    assert used.refine(blurred, blurred_found.corners_px, cells).blur_px > 2.0
+    again = used.refine(sharp, sharp_found.corners_px, cells).fit
+    fresh = ModelRefiner(camera).refine(sharp, sharp_found.corners_px, cells).fit
+    assert again is not None and fresh is not None
+    np.testing.assert_array_equal(again.corners_px, fresh.corners_px)
+    np.testing.assert_array_equal(again.cov_px, fresh.cov_px)

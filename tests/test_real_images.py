@@ -126,8 +126,11 @@ def test_model_fit_defers_to_the_edge_fit_where_the_model_does_not_fit(real_data
     cells = dictionaries.marker_cells("DICT_APRILTAG_36h11", 0)
     edges = MarkerDetector("DICT_APRILTAG_36h11", "edges").detect(img)
     model = MarkerDetector("DICT_APRILTAG_36h11", "model").detect(img)
-    unchecked = [ModelRefiner(None).refine(gray, e.corners_px, cells) for e in edges]
-    assert max(np.abs(u[0] - e.corners_px).max() for u, e in zip(unchecked, edges, strict=True) if u) > 1.0
+    unchecked = [ModelRefiner(None).refine(gray, e.corners_px, cells).fit for e in edges]
+    assert (
+        max(np.abs(u.corners_px - e.corners_px).max() for u, e in zip(unchecked, edges, strict=True) if u)
+        > 1.0
+    )
     checked = 0
     for e, m in zip(edges, model, strict=True):
         if e.corner_sigma_px is not None:  # (where the edge fit failed, nothing to agree with)

@@ -11,7 +11,7 @@ from posedetector.geometry.camera_model import CameraModel
 from posedetector.geometry.transforms import matrix_to_rvec, rot_x, rot_y
 from posedetector.markers import dictionaries
 from posedetector.markers.detector import MarkerDetector
-from posedetector.markers.refine.common import CONTOUR_INSET_PX, expand
+from posedetector.markers.refine.common import CONTOUR_INSET_PX, START_BLUR_PX, expand
 from posedetector.markers.refine.model import ModelRefiner
 from posedetector.markers.refine.template import TemplateRefiner
 from posedetector.pose.single import marker_object_points
@@ -53,15 +53,14 @@ def test_noise_free_markers_land_on_the_truth(
     truth = camera.project(marker_object_points(50.0), rvec, tvec)
     cells = dictionaries.marker_cells("DICT_6X6_250", 7)
     start = _opencv_start(image, camera)
-    refiner = TemplateRefiner(camera)
-    fitted = refiner.refine(image, start, cells)
-    model = ModelRefiner(camera).refine(image, truth + 0.05, cells)
+    outcome = TemplateRefiner(camera).refine(image, start, cells)
+    fitted, model = outcome.fit, ModelRefiner(camera).refine(image, truth + 0.05, cells).fit
     assert fitted is not None and model is not None
     assert np.abs(start - truth).max() > 0.2  # a real start, not the answer
-    assert np.linalg.norm(fitted[0] - truth, axis=1).max() < 0.05
-    assert np.linalg.norm(fitted[0] - model[0], axis=1).max() < 0.03
-    assert refiner.steps <= 4
-    assert refiner._sigma_px == pytest.approx(blur_px, abs=0.15)
+    assert np.linalg.norm(fitted.corners_px - truth, axis=1).max() < 0.05
+    assert np.linalg.norm(fitted.corners_px - model.corners_px, axis=1).max() < 0.03
+    assert fitted.steps <= 4
+    assert outcome.blur_px == pytest.approx(blur_px, abs=0.15)
 
 
 def test_converges_from_corners_a_pixel_off() -> None:
@@ -74,9 +73,9 @@ def test_converges_from_corners_a_pixel_off() -> None:
     rng = np.random.default_rng(5)
     for _ in range(8):
         start = truth + rng.uniform(-1.0, 1.0, truth.shape)
-        fitted = TemplateRefiner(camera).refine(image, start, cells)
+        fitted = TemplateRefiner(camera).refine(image, start, cells).fit
         assert fitted is not None
-        assert np.linalg.norm(fitted[0] - truth, axis=1).max() < 0.05
+        assert np.linalg.norm(fitted.corners_px - truth, axis=1).max() < 0.05
 
 
 def test_covariance_matches_scatter() -> None:
@@ -92,12 +91,14 @@ def test_covariance_matches_scatter() -> None:
     refiner = TemplateRefiner(camera)
     rng = np.random.default_rng(3)
     corners, sigmas = [], []
+    blur_px = START_BLUR_PX  # each frame's fit starts from the last one's blur
     for _ in range(32):
         image = to_uint8(apply_camera(radiance, Effects(0.9, 0.015, 0.012, 0.0), rng))
-        fitted = refiner.refine(image, _opencv_start(image, camera), cells)
+        outcome = refiner.refine(image, _opencv_start(image, camera), cells, blur_px)
+        fitted, blur_px = outcome.fit, outcome.blur_px
         assert fitted is not None
-        corners.append(fitted[0].ravel())
-        sigmas.append(float(np.sqrt(np.trace(fitted[1]) / 8.0)))
+        corners.append(fitted.corners_px.ravel())
+        sigmas.append(float(np.sqrt(np.trace(fitted.cov_px) / 8.0)))
     observed = float(np.sqrt(np.mean(np.var(np.array(corners), axis=0))))
     assert 0.7 < np.median(sigmas) / observed < 1.4
     assert np.abs(np.mean(corners, axis=0) - truth.ravel()).max() < 0.03  # and no bias beyond the renders'
@@ -109,17 +110,18 @@ def test_gives_up_where_a_corner_is_hidden() -> None:
     frames = accuracy_frames(12, 1280, 720, seed=4, occlude=True)
     refiner = TemplateRefiner(frames[0].camera)
     gave_up = 0
+    blur_px = START_BLUR_PX  # each frame's fit starts from the last one's blur
     for f in frames:
         (marker_id,) = f.truth
         rvec, tvec = f.truth[marker_id]
         truth = f.camera.project(marker_object_points(f.side_mm), rvec, tvec)
-        fitted = refiner.refine(
-            f.image, _opencv_start(f.image, f.camera), dictionaries.marker_cells(f.dictionary, marker_id)
-        )
+        cells = dictionaries.marker_cells(f.dictionary, marker_id)
+        outcome = refiner.refine(f.image, _opencv_start(f.image, f.camera), cells, blur_px)
+        fitted, blur_px = outcome.fit, outcome.blur_px
         if fitted is None:
             gave_up += 1
         else:
-            assert np.linalg.norm(fitted[0] - truth, axis=1).max() < 0.1
+            assert np.linalg.norm(fitted.corners_px - truth, axis=1).max() < 0.1
     assert gave_up >= 3
 
 
@@ -132,11 +134,12 @@ def test_without_a_camera_the_fit_is_in_pixels() -> None:
     image = _render(camera, rvec, tvec, Effects(0.9, 0.0, 0.0, 0.0, False))
     start = _opencv_start(image, camera)
     cells = dictionaries.marker_cells("DICT_6X6_250", 7)
-    with_camera = TemplateRefiner(camera).refine(image, start, cells)
-    without = TemplateRefiner(None).refine(image, start, cells)
+    with_camera = TemplateRefiner(camera).refine(image, start, cells).fit
+    without = TemplateRefiner(None).refine(image, start, cells).fit
     assert with_camera is not None and without is not None
-    np.testing.assert_allclose(without[0], with_camera[0], atol=2e-3)
-    np.testing.assert_allclose(np.sqrt(np.diag(without[1])), np.sqrt(np.diag(with_camera[1])), rtol=0.05)
+    np.testing.assert_allclose(without.corners_px, with_camera.corners_px, atol=2e-3)
+    sd_without, sd_with = np.sqrt(np.diag(without.cov_px)), np.sqrt(np.diag(with_camera.cov_px))
+    np.testing.assert_allclose(sd_without, sd_with, rtol=0.05)
 
 
 def test_model_refinement_tries_the_template_fit_first() -> None:
@@ -147,11 +150,13 @@ def test_model_refinement_tries_the_template_fit_first() -> None:
     image = _render(camera, rvec, tvec, Effects(0.9, 0.015, 0.012, 0.0), seed=1)
     detector = MarkerDetector("DICT_6X6_250", "model")
     (found,) = detector.detect(image, camera)
-    again = TemplateRefiner(camera).refine(
-        image, _opencv_start(image, camera), dictionaries.marker_cells("DICT_6X6_250", 7)
+    again = (
+        TemplateRefiner(camera)
+        .refine(image, _opencv_start(image, camera), dictionaries.marker_cells("DICT_6X6_250", 7))
+        .fit
     )
     assert again is not None
-    np.testing.assert_allclose(found.corners_px, again[0], atol=1e-9)
+    np.testing.assert_allclose(found.corners_px, again.corners_px, atol=1e-9)
 
 
 def test_switching_the_refinement_switches_opencvs_under_it() -> None:
@@ -183,12 +188,12 @@ def test_a_blur_far_from_the_last_is_drawn_again() -> None:
     image = _render(camera, rvec, tvec, Effects(2.0, 0.0, 0.0, 0.0, False))
     cells = dictionaries.marker_cells("DICT_6X6_250", 7)
     start = _opencv_start(image, camera)
-    fresh, primed = TemplateRefiner(camera), TemplateRefiner(camera)
-    primed._sigma_px = 2.0
-    first, second = fresh.refine(image, start, cells), primed.refine(image, start, cells)
+    refiner = TemplateRefiner(camera)
+    fresh, primed = refiner.refine(image, start, cells), refiner.refine(image, start, cells, blur_px=2.0)
+    first, second = fresh.fit, primed.fit
     assert first is not None and second is not None
-    assert fresh._sigma_px == pytest.approx(primed._sigma_px, abs=0.02)
-    assert np.abs(first[0] - second[0]).max() < 0.01  # the steps stop within about 0.003 px
+    assert fresh.blur_px == pytest.approx(primed.blur_px, abs=0.02)
+    assert np.abs(first.corners_px - second.corners_px).max() < 0.01  # the steps stop within about 0.003 px
 
 
 def test_large_sharp_markers_are_left_to_the_model_fit() -> None:
@@ -201,6 +206,24 @@ def test_large_sharp_markers_are_left_to_the_model_fit() -> None:
     image = _render(camera, rvec, tvec, Effects(0.9, 0.0, 0.0, 0.0, False))
     truth = camera.project(marker_object_points(50.0), rvec, tvec)
     cells = dictionaries.marker_cells("DICT_6X6_250", 7)
-    assert TemplateRefiner(camera).refine(image, _opencv_start(image, camera), cells) is None
+    assert TemplateRefiner(camera).refine(image, _opencv_start(image, camera), cells).fit is None
     (found,) = MarkerDetector("DICT_6X6_250", "model").detect(image, camera)
     assert np.linalg.norm(found.corners_px - truth, axis=1).max() < 0.02
+
+
+def test_a_refiner_carries_nothing_from_marker_to_marker() -> None:
+    # The blur a fit starts from is the caller's to pass: a refiner that just fitted a marker
+    # blurred by 2 px fits the next one as a fresh refiner does, to the bit.
+    camera = default_camera(1280, 720)
+    rvec = matrix_to_rvec(rot_x(25.0) @ FACING_CAMERA)
+    tvec = np.array([-15.0, 10.0, 700.0])
+    cells = dictionaries.marker_cells("DICT_6X6_250", 7)
+    blurred = _render(camera, rvec, tvec, Effects(2.0, 0.0, 0.0, 0.0, False))
+    sharp = _render(camera, rvec, tvec, Effects(0.9, 0.015, 0.012, 0.0), seed=2)
+    used = TemplateRefiner(camera)
+    assert used.refine(blurred, _opencv_start(blurred, camera), cells).blur_px > 1.8
+    again = used.refine(sharp, _opencv_start(sharp, camera), cells).fit
+    fresh = TemplateRefiner(camera).refine(sharp, _opencv_start(sharp, camera), cells).fit
+    assert again is not None and fresh is not None
+    np.testing.assert_array_equal(again.corners_px, fresh.corners_px)
+    np.testing.assert_array_equal(again.cov_px, fresh.cov_px)

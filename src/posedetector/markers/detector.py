@@ -21,6 +21,7 @@ OPENCV_REFINEMENTS: dict[str, int] = {
 }
 """OpenCV's own refinements by name (``cv2.aruco.CORNER_REFINE_*``)."""
 
+
 @dataclass(frozen=True)
 class Detection:
     """A decoded marker: ``corners_px`` (4, 2) in OpenCV's order (top-left, then clockwise)."""

@@ -4,44 +4,43 @@ Once a marker is decoded its pattern is known cell by cell. Its image is then pr
 corners (a homography from the marker's cell grid to undistorted image coordinates), the blur of
 the lens (a Gaussian of σ px) and the grey levels of black and white (each a plane across the
 marker, for uneven light) and, where it blurs into the fitted pixels, of what lies beyond a
-one-cell quiet zone. Fitting those to the marker's pixels and half a cell of its quiet zone,
-by Gauss-Newton with robust weights, is the maximum-likelihood estimate: on rendered webcam frames
-its scatter is 1.0-1.6x the Cramér-Rao bound, against 1.9-3.8x for edge profiles
-(:mod:`posedetector.markers.refine.edges`), so it needs a quarter to half the frames for the same precision.
+one-cell quiet zone. Those are fitted to the marker's pixels and half a cell of its quiet zone by
+Gauss-Newton with robust weights: the maximum-likelihood estimate under that model.
 
 The prediction is drawn by OpenCV, in the image: the pattern, one template pixel per drawn point,
-is remapped through the homography (and the lens distortion) onto a crop round the marker at 2x2
-points per pixel, blurred there and averaged over each pixel's area. That is exact for a Gaussian
-blur whatever the perspective (under a steep tilt the grid's directions are far from
-perpendicular in the image, which a product of two one-dimensional blurs gets wrong), and runs at
-C speed. A step moves the pattern under the pixels, so the Jacobian is the prediction's gradient
-times each pixel's motion; a Gaussian's change with its σ is σ times the Laplacian of the blurred
-image. Markers with cells over 12 px are fitted on the image shrunk by an integer factor (their
-pixels' areas averaged), so the cost stops growing with the marker's size: such markers are
-measured to hundredths of a millimetre either way. After the edge fit it costs 2-5 ms per marker
-at 480p on one core, mostly the fixed cost of each step's calls.
+is remapped through the homography (and the lens distortion) onto a crop round the marker at
+SUBPIXELS x SUBPIXELS points per pixel, blurred there and averaged over each pixel's area, which
+is exact for a Gaussian blur whatever the perspective. A step moves the pattern under the pixels,
+so the Jacobian is the prediction's gradient times each pixel's motion; a Gaussian's change with
+its σ is σ times the Laplacian of the blurred image. Markers with cells over MAX_CELL_PX are
+fitted on the image shrunk by an integer factor (their pixels' areas averaged).
 
 The ``model`` refinement first tries the cheaper template fit (:mod:`posedetector.markers.refine.template`,
 the same model drawn once per marker) from OpenCV's corners; this fit is for the markers where
 that gives up. The edge fit starts it and checks it: where the two disagree beyond the edge fit's
-own uncertainty, the image is not what the model describes (a sharpened JPEG, a quiet zone of
-another white), and the edge fit's corners are kept.
+own uncertainty, the image is not what the model describes, and the edge fit's corners are kept.
+
+Coordinates: *cells* on the marker's grid (its outer corners at (0, 0) and (n, n)); the *plane*,
+undistorted (normalized with a camera, else px); *working px*, the crop's (maybe shrunk) pixels.
 """
 
 from __future__ import annotations
 
 import functools
 import math
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from posedetector.geometry.camera_model import CameraModel
-from posedetector.markers.refine.common import NEXT, OPPOSITE
+from posedetector.markers.refine.common import NEXT, OPPOSITE, START_BLUR_PX, Fit, FitOutcome, median_rows
 
 ITERATIONS = 6
-"""Most Gauss-Newton steps from the edge-fitted corners (they start within a few hundredths of a
-pixel); two or three usually converge."""
+"""Most Gauss-Newton steps from the edge-fitted corners."""
+STOP_PX = 3e-3
+STOP_SIGMA_PX = 0.01
+"""Converged: after the second step, one that moves no corner STOP_PX and the blur less than STOP_SIGMA_PX."""
 MARGIN_CELLS = 0.5
 """Quiet zone used round the marker, in cells."""
 BEYOND_SHARE = 0.01
@@ -61,8 +60,10 @@ PAD_PX = 8
 """Most crop beyond the fitted pixels, working px: the reach of the largest blur (3 σ) and the
 derivative filters."""
 SIGMA_HEADROOM_PX = 0.3
-"""The crop reaches as far as a blur this much wider than the last fit's (and at most PAD_PX):
-fewer pixels to draw. A fit whose blur would grow further is drawn again on a wider crop."""
+"""The crop reaches as far as a blur this much wider than the one the fit starts from (and at most
+PAD_PX): fewer pixels to draw. A fit whose blur would grow further is done again on a wider crop."""
+MIN_SIGMA_PX = 0.3
+"""The narrowest blur a fit takes, px."""
 NODE_PX = 4
 """Spacing of the points undistorted exactly; between them, linear (under 2e-3 px for webcam lenses)."""
 MAX_CELL_PX = 12.0
@@ -111,6 +112,7 @@ def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _apply(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """The points ``pts`` (N, 2) through the homography ``h`` (3, 3)."""
     p = pts @ h[:, :2].T + h[:, 2]
     return p[:, :2] / p[:, 2:3]
 
@@ -243,14 +245,265 @@ def render(
     return cv2.resize(blurred, (crop.width, crop.height), interpolation=cv2.INTER_AREA)
 
 
+def _crop_box(
+    ring_px: np.ndarray, pad: int, shrink: int, image_shape: tuple[int, ...]
+) -> tuple[int, int, int, int] | None:
+    """The crop (x0, y0, x1, y1) px round the ring ``ring_px`` (4, 2) px with ``pad`` px to spare:
+    its sides on the node grid (see _Crop) where the image allows, else whole working pixels of
+    ``shrink`` px; None where less than 2 PAD_PX working px of it are in the image."""
+    height, width = image_shape[:2]
+    whole = math.lcm(NODE_PX, shrink)  # a width of whole nodes and whole working pixels
+    (lo_x, lo_y), (hi_x, hi_y) = ring_px.min(axis=0), ring_px.max(axis=0)
+    x0, y0 = (max(0, (math.floor(lo) - pad) // NODE_PX * NODE_PX) for lo in (lo_x, lo_y))
+    x1, y1 = (
+        low + math.ceil((math.ceil(hi) + pad + 1 - low) / whole) * whole
+        for low, hi in ((x0, hi_x), (y0, hi_y))
+    )
+    if x1 > width:
+        x1 = x0 + (width - x0) // shrink * shrink
+    if y1 > height:
+        y1 = y0 + (height - y0) // shrink * shrink
+    if (x1 - x0) // shrink < 2 * PAD_PX or (y1 - y0) // shrink < 2 * PAD_PX:
+        return None
+    return x0, y0, x1, y1
+
+
+def _draws_background(start_px: np.ndarray, n: int, shrink: int, blur_px: float) -> bool:
+    """Whether what lies beyond the quiet zone blurs into the fitted pixels of a marker of ``n``
+    cells with corners ``start_px`` (4, 2) px, by more than BEYOND_SHARE under a blur of
+    ``blur_px`` on a crop shrunk ``shrink`` times: then its level is fitted too."""
+    across_px = _across(start_px).min() / n / shrink  # narrowest cell, working px
+    reach = math.sqrt(blur_px**2 / shrink**2 + 1.0 / 12.0)  # blur and pixel area, working px
+    return 0.5 * math.erfc(MARGIN_CELLS * across_px / (reach * math.sqrt(2.0))) > BEYOND_SHARE
+
+
+@dataclass(frozen=True)
+class _Prediction:
+    """The model's picture of the marker on the crop's working pixels, and its derivatives."""
+
+    image: np.ndarray
+    """(H, W, 2) float32 for a template of two channels (see ``_template``), (H, W) for one."""
+    plane_to_grid: np.ndarray
+    """(3, 3): the homography it was drawn for, plane → cells."""
+    grad_x: np.ndarray
+    grad_y: np.ndarray
+    """(H W, channels): its gradient per working px."""
+
+    @property
+    def two(self) -> bool:
+        """The background beyond the quiet zone is a channel of its own."""
+        return self.image.ndim == 3
+
+
+def _predict(
+    drawn: np.ndarray, per_cell: int, crop: _Crop, entries: np.ndarray, blur_px: float
+) -> _Prediction:
+    """The template ``drawn`` (``per_cell`` px per cell) on ``crop`` for the homography of
+    ``entries`` (its first 8 entries, cells → plane) under a blur of ``blur_px`` image px.
+    Raises LinAlgError for a singular homography."""
+    grid_to_plane = np.append(entries, 1.0).reshape(3, 3)
+    invertible, plane_to_grid = cv2.invert(grid_to_plane)
+    if not invertible:  # OpenCV's LU returns 0 for a singular matrix
+        raise np.linalg.LinAlgError("singular homography")
+    image = render(drawn, per_cell, crop, plane_to_grid, blur_px)
+    channels = 2 if image.ndim == 3 else 1
+    grad_x = cv2.Sobel(image, cv2.CV_32F, 1, 0, ksize=3, scale=0.125).reshape(-1, channels)
+    grad_y = cv2.Sobel(image, cv2.CV_32F, 0, 1, ksize=3, scale=0.125).reshape(-1, channels)
+    return _Prediction(image, plane_to_grid, grad_x, grad_y)
+
+
+@dataclass(frozen=True)
+class _Pixels:
+    """The fitted pixels of a crop."""
+
+    index: np.ndarray
+    """(N,): their flat indices in the crop."""
+    plane: np.ndarray
+    """(N, 2): their centres on the plane."""
+    observed: np.ndarray
+    """(N,): their grey levels."""
+    offset_x: np.ndarray
+    offset_y: np.ndarray
+    """(N,): where they are from the crop's centre, in its longer side (the levels' planes' terms)."""
+
+
+def _select_pixels(crop: _Crop, first: _Prediction, n: int) -> _Pixels | None:
+    """The pixels inside the quiet-zone ring of the first prediction ``first`` of a marker of
+    ``n`` cells where it is not flat, and one in FLAT_SAMPLE of those where it is (for the
+    levels); None where fewer than 8 per cell of its side."""
+    grid = cv2.perspectiveTransform(crop.plane, first.plane_to_grid)
+    lo, hi = -MARGIN_CELLS, n + MARGIN_CELLS
+    inside = cv2.inRange(grid, (lo, lo), (hi, hi)).ravel() > 0
+    busy = inside & (np.abs(first.grad_x[:, 0]) + np.abs(first.grad_y[:, 0]) > BUSY * crop.shrink)
+    flat = np.flatnonzero(inside & ~busy)[::FLAT_SAMPLE]
+    index = np.sort(np.concatenate([np.flatnonzero(busy), flat]))
+    if len(index) < 8 * n:
+        return None
+    span = float(max(crop.width, crop.height))
+    return _Pixels(
+        index,
+        crop.plane.reshape(-1, 2)[index].astype(np.float64),
+        crop.image.ravel()[index].astype(np.float64),
+        (index % crop.width - 0.5 * crop.width) / span,
+        (index // crop.width - 0.5 * crop.height) / span,
+    )
+
+
+@dataclass(frozen=True)
+class _Normal:
+    """A step's normal equations, for the covariance."""
+
+    scaled: np.ndarray
+    """(P, P): scaled to unit diagonal."""
+    outer: np.ndarray
+    """(P, P): the scale, the outer product of the parameters' scales."""
+    noise: float
+    """The pixels' robust standard deviation, grey levels."""
+
+
+@dataclass(frozen=True)
+class _Step:
+    """One Gauss-Newton step of the model fit."""
+
+    entries: np.ndarray
+    """(8,): the homography's free entries after it (cells → plane)."""
+    blur_px: float
+    """The blur after it, px."""
+    blur_step_px: float
+    """Its change of the blur (before the blur is kept within bounds), px."""
+    weight: np.ndarray
+    """(N,): the pixels' robust weights, for the next step."""
+    levels: np.ndarray
+    """(6 or 7,): black's plane and the contrast's (each at the centre, along x, along y) and,
+    with two channels, the background's step from black."""
+    normal: _Normal
+
+
+def _gauss_newton_step(
+    prediction: _Prediction,
+    pixels: _Pixels,
+    weight: np.ndarray,
+    entries: np.ndarray,
+    blur_px: float,
+    work_per_plane: tuple[float, float],
+    crop: _Crop,
+    n: int,
+) -> _Step | None:
+    """One step from the homography's ``entries`` and the blur ``blur_px`` whose picture is
+    ``prediction``: the levels (linear given the rest) solved first, with the pixels' robust
+    ``weight`` from the last step, then the homography and the blur. ``work_per_plane`` is
+    working px per plane unit along x and y. None where the contrast is not positive or fewer
+    than 8 per cell of the pixels are left."""
+    two = prediction.two
+    channels = 2 if two else 1
+    value = prediction.image.reshape(-1, channels)[pixels.index].T.astype(np.float64)
+    observed, offset_x, offset_y = pixels.observed, pixels.offset_x, pixels.offset_y
+    # Rows, one per parameter (contiguous, for speed): H's 8 entries, σ, then the levels.
+    jac = np.empty((15 + channels - 1, len(observed)))
+    basis = jac[9:]
+    basis[0], basis[1], basis[2] = 1.0, offset_x, offset_y
+    # Grey levels: black and white each a plane across the marker, the background one level.
+    basis[3] = value[0]
+    np.multiply(offset_x, value[0], out=basis[4])
+    np.multiply(offset_y, value[0], out=basis[5])
+    if two:
+        basis[6] = value[1]
+    level_rows = basis * weight
+    levels = _solve(level_rows @ basis.T, level_rows @ observed)
+    if levels[3] <= 0:  # no contrast, or inverted: not this marker
+        return None
+    residual = observed - levels @ basis
+    contrast = levels[3] + levels[4] * offset_x + levels[5] * offset_y
+    background = levels[6] if two else 0.0  # the background's step from black
+    # Robust weights: Huber at 2 robust σ; far outliers (an occluder, a reflection) dropped.
+    used = np.abs(residual[weight > 0])
+    if len(used) < 8 * n:
+        return None
+    noise = 1.4826 * float(median_rows(used)) + 1e-9
+    z = np.abs(residual) / (2.0 * noise)
+    weight = np.where(z <= 1.0, 1.0, 1.0 / np.maximum(z, 1e-12)) * (z < 2.5)
+    # A pixel shows the grid point (u, v) = H⁻¹ x; a change of H moves that point's image by
+    # ∂x/∂H, and the pattern under the pixel by the opposite: -∇pred · ∂x/∂H.
+    plane_to_grid = prediction.plane_to_grid
+    px, py = pixels.plane.T
+    grid_point = np.ones((3, len(observed)))  # each fitted pixel's point on the cell grid, (u, v, 1)
+    grid_point[:2] = cv2.perspectiveTransform(pixels.plane[:, None, :], plane_to_grid)[:, 0].T
+    # x = H (u, v, 1) / den with den = h3 · (u, v, 1), which is 1 / (hinv3 · (x, y, 1)).
+    inv_den = plane_to_grid[2, 0] * px + plane_to_grid[2, 1] * py + plane_to_grid[2, 2]
+    # The picture's gradient: each channel's times its level.
+    grad_x, grad_y = prediction.grad_x[pixels.index], prediction.grad_y[pixels.index]
+    slope_x, slope_y = contrast * grad_x[:, 0], contrast * grad_y[:, 0]
+    if two:
+        slope_x += background * grad_x[:, 1]
+        slope_y += background * grad_y[:, 1]
+    along_x = slope_x * (-work_per_plane[0]) * inv_den
+    along_y = slope_y * (-work_per_plane[1]) * inv_den
+    np.multiply(grid_point, along_x, out=jac[0:3])
+    np.multiply(grid_point, along_y, out=jac[3:6])
+    back = -(along_x * px + along_y * py)
+    np.multiply(grid_point[:2], back, out=jac[6:8])
+    laplacian = cv2.Laplacian(prediction.image, cv2.CV_32F, ksize=1).reshape(-1, channels)[pixels.index]
+    curvature = contrast * laplacian[:, 0] + (background * laplacian[:, 1] if two else 0.0)
+    np.multiply(curvature, blur_px / crop.shrink**2, out=jac[8])  # ∂/∂σ = σ∇² (image px)
+    weighted = jac * weight
+    normal = weighted @ jac.T
+    # H's entries differ by orders of magnitude: solve with unit diagonal.
+    norm = np.sqrt(np.diag(normal)) + 1e-300
+    outer = np.outer(norm, norm)
+    scaled = normal / outer
+    step = _solve(scaled, (weighted @ residual) / norm) / norm
+    return _Step(
+        entries + step[:8],
+        min(max(blur_px + float(step[8]), MIN_SIGMA_PX), crop.reach),
+        float(step[8]),
+        weight,
+        levels,
+        _Normal(scaled, outer, noise),
+    )
+
+
+@dataclass(frozen=True)
+class _Converged:
+    """Where the model fit's steps stopped."""
+
+    grid_to_plane: np.ndarray
+    """(3, 3): the homography, cells → plane."""
+    plane_corners: np.ndarray
+    """(4, 2): the corners on the plane."""
+    blur_px: float
+    reach_px: float
+    """The widest blur the crop held, px."""
+    normal: _Normal
+    """The last step's normal equations."""
+    work_per_plane: tuple[float, float]
+    shrink: int
+    steps: int
+
+
+def _corner_covariance(converged: _Converged, n: int) -> np.ndarray:
+    """(8, 8) px²: the corners' covariance from the last step's normal equations (the
+    homography's 8 entries' block of their inverse, times the noise's variance)."""
+    normal = converged.normal
+    cov_entries = (cv2.invert(normal.scaled, flags=cv2.DECOMP_CHOLESKY)[1] / normal.outer)[
+        :8, :8
+    ] * normal.noise**2
+    square = np.array([[0.0, 0.0], [n, 0.0], [n, n], [0.0, n]])
+    corners_per_entry = _entry_jacobian(square, converged.plane_corners, converged.grid_to_plane).reshape(
+        8, 8
+    )
+    to_px = np.tile(converged.work_per_plane, 4) * converged.shrink
+    return (corners_per_entry @ cov_entries @ corners_per_entry.T) * to_px[:, None] * to_px[None, :]
+
+
 class ModelRefiner:
-    """Fits decoded markers to their pixels; see the module's docstring."""
+    """Fits decoded markers to their pixels; see the module's docstring.
+
+    A refiner holds nothing from one marker to the next but the undistorted node grid of each
+    image size (``node_grid``), which depends on the camera alone.
+    """
 
     def __init__(self, camera: CameraModel | None) -> None:
         self.camera = camera
-        self._sigma_px = 0.8
-        """Where the next fit's blur starts: the last fit's (a camera's blur changes slowly), so
-        fewer steps are spent finding it."""
         self._grids: dict[tuple[int, ...], np.ndarray] = {}
         """Undistorted nodes by image size (see ``node_grid``)."""
 
@@ -267,10 +520,18 @@ class ModelRefiner:
             self._grids[shape[:2]] = plane.astype(np.float32)
         return self._grids[shape[:2]]
 
+    def _work_per_plane(self, shrink: int) -> tuple[float, float]:
+        """Working px per plane unit (the plane is x/z, y/z, or px), along x and y."""
+        if self.camera is None:
+            return 1.0 / shrink, 1.0 / shrink
+        return self.camera.fx / shrink, self.camera.fy / shrink
+
     def to_plane(self, px: np.ndarray) -> np.ndarray:
+        """Pixels (N, 2) to the plane."""
         return px if self.camera is None else self.camera.undistort_to_normalized(px, 10)
 
     def to_pixels(self, pts: np.ndarray) -> np.ndarray:
+        """Plane points (N, 2) to pixels."""
         return pts if self.camera is None else self.camera.distort_normalized(pts)
 
     def refine(
@@ -279,202 +540,143 @@ class ModelRefiner:
         corners_px: np.ndarray,
         cells: np.ndarray,
         start_sigma_px: float | None = None,
-    ) -> tuple[np.ndarray, np.ndarray] | None:
-        """Corners (4, 2) px and their covariance (8, 8) px² for one marker whose pattern is
-        ``cells`` ((n, n), 1 white, border included) and whose corners are near ``corners_px``;
-        None when the fit cannot be trusted (the caller keeps its corners).
+        blur_px: float = START_BLUR_PX,
+    ) -> FitOutcome:
+        """Fits one marker whose pattern is ``cells`` ((n, n), 1 white, border included) and whose
+        corners are near ``corners_px`` (4, 2) px, starting from a blur σ of ``blur_px`` px (the
+        last marker's estimate). A fit whose blur outgrows its crop is done again on a wider one.
 
         ``start_sigma_px``, the standard error of the starting corners (the edge fit's), turns
         their disagreement into a test of the model: a fit that moves a corner by more than
         AGREE_SIGMAS of them (and AGREE_PX) has met an image the model does not describe (a
         sharpened or compressed photo, a quiet zone of another white) and is not used.
+
+        The outcome's fit is None where it is not to be trusted (the caller keeps its corners).
+        Its blur is the one fitted, where the fit converged with its corners within MAX_MOVE_CELLS
+        (used or not); otherwise the one the last try started from.
         """
+        start = np.asarray(corners_px, np.float64).reshape(4, 2)
+        cells = np.asarray(cells)
+        n = cells.shape[0]
+        converged, blur_px = self._converge_on_a_wide_enough_crop(gray, start, cells, blur_px)
+        if converged is None:
+            return FitOutcome(None, blur_px)
         try:
             with np.errstate(all="ignore"):
-                fitted = self._fit(gray, corners_px, np.asarray(cells))
-        except (np.linalg.LinAlgError, cv2.error):  # degenerate corners: no homography through them
-            return None
-        if fitted is not None and start_sigma_px is not None:
-            move = float(np.abs(fitted[0] - np.asarray(corners_px, np.float64).reshape(4, 2)).max())
-            if move > AGREE_PX + AGREE_SIGMAS * start_sigma_px:
-                return None
-        return fitted
+                corners = self.to_pixels(converged.plane_corners)
+                move = float(np.abs(corners - start).max())
+                most_px = max(1.0, MAX_MOVE_CELLS * float(_sides(start).min()) / n)
+                if not np.isfinite(corners).all() or move > most_px:
+                    return FitOutcome(None, blur_px)
+                blur_px = converged.blur_px
+                fit = Fit(corners, _corner_covariance(converged, n), converged.steps)
+        except (np.linalg.LinAlgError, cv2.error):
+            return FitOutcome(None, blur_px)
+        if start_sigma_px is not None and move > AGREE_PX + AGREE_SIGMAS * start_sigma_px:
+            return FitOutcome(None, blur_px)
+        return FitOutcome(fit, blur_px)
+
+    def _converge_on_a_wide_enough_crop(
+        self, gray: np.ndarray, start: np.ndarray, cells: np.ndarray, blur_px: float
+    ) -> tuple[_Converged | None, float]:
+        """The fit's steps from the corners ``start`` (4, 2) px and the blur ``blur_px``, done again
+        from a wider blur on a wider crop while the blur outgrows the crop; and the blur the last
+        try started from. None where a try gives up or meets degenerate corners."""
+        while True:
+            try:
+                with np.errstate(all="ignore"):
+                    converged = self._converge(gray, start, cells, blur_px)
+            except (np.linalg.LinAlgError, cv2.error):  # degenerate corners: no homography through them
+                return None, blur_px
+            if converged is None:
+                return None, blur_px
+            reach_px = converged.reach_px
+            if not (converged.blur_px >= reach_px and reach_px < MAX_SIGMA_PX):
+                return converged, blur_px
+            blur_px = min(2.0 * reach_px, MAX_SIGMA_PX)  # blurrier than the crop holds
 
     def prepare(
-        self, gray: np.ndarray, corners_px: np.ndarray, cells: np.ndarray, drawn: bool = True
+        self,
+        gray: np.ndarray,
+        corners_px: np.ndarray,
+        cells: np.ndarray,
+        drawn: bool = True,
+        blur_px: float = START_BLUR_PX,
     ) -> tuple[_Crop, int, np.ndarray] | None:
-        """The crop round a marker, template px per cell, and the homography of ``corners_px``; None
-        when the marker is too small or off the image. ``drawn``: the model is to be drawn on the
-        crop, which then reaches as far as the blur does; otherwise it holds the fitted ring."""
+        """The crop round a marker, template px per cell, and the homography of ``corners_px``
+        (cells → plane); None when the marker is too small or off the image. ``drawn``: the model
+        is to be drawn on the crop, which then reaches as far as a blur of ``blur_px`` and
+        SIGMA_HEADROOM_PX does; otherwise it holds the fitted ring."""
         n = cells.shape[0]
         start = np.asarray(corners_px, np.float64).reshape(4, 2)
         sides = _sides(start)
         side_px = float(sides.min())
         if not np.isfinite(start).all() or side_px < 2.0 * n:
             return None
-        h = _homography(self.to_plane(start), n)
+        grid_to_plane = _homography(self.to_plane(start), n)
         m = MARGIN_CELLS
-        ring = self.to_pixels(_apply(h, np.array([[-m, -m], [n + m, -m], [n + m, n + m], [-m, n + m]])))
+        ring = self.to_pixels(
+            _apply(grid_to_plane, np.array([[-m, -m], [n + m, -m], [n + m, n + m], [-m, n + m]]))
+        )
         if not np.isfinite(ring).all():
             return None
         cell_px = float(sides.max()) / n
         shrink = max(1, int(cell_px // (MAX_CELL_PX / 2.0))) if cell_px > MAX_CELL_PX else 1
-        height, width = gray.shape
-        reach = min(self._sigma_px + SIGMA_HEADROOM_PX, MAX_SIGMA_PX)
+        reach = min(blur_px + SIGMA_HEADROOM_PX, MAX_SIGMA_PX)
         pad = (min(math.ceil(3.0 * reach / shrink) + 2, PAD_PX) if drawn else 2) * shrink
-        # Sides on the node grid (see _Crop) where the image allows, else whole working pixels.
-        whole = math.lcm(NODE_PX, shrink)  # a width of whole nodes and whole working pixels
-        (lo_x, lo_y), (hi_x, hi_y) = ring.min(axis=0), ring.max(axis=0)
-        x0, y0 = (max(0, (math.floor(lo) - pad) // NODE_PX * NODE_PX) for lo in (lo_x, lo_y))
-        x1, y1 = (
-            low + math.ceil((math.ceil(hi) + pad + 1 - low) / whole) * whole
-            for low, hi in ((x0, hi_x), (y0, hi_y))
-        )
-        if x1 > width:
-            x1 = x0 + (width - x0) // shrink * shrink
-        if y1 > height:
-            y1 = y0 + (height - y0) // shrink * shrink
-        if (x1 - x0) // shrink < 2 * PAD_PX or (y1 - y0) // shrink < 2 * PAD_PX:
+        box = _crop_box(ring, pad, shrink, gray.shape)
+        if box is None:
             return None
-        crop = _Crop(self, gray, (x0, y0, x1, y1), shrink, reach, drawn)
+        crop = _Crop(self, gray, box, shrink, reach, drawn)
         crop.ring_px = ring
         per_cell = min(max(round(crop.subpixels * side_px / (n * shrink)), 2), 48)
-        return crop, per_cell, h
+        return crop, per_cell, grid_to_plane
 
-    def _fit(
-        self, gray: np.ndarray, corners_px: np.ndarray, cells: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray] | None:
+    def _converge(
+        self, gray: np.ndarray, start: np.ndarray, cells: np.ndarray, blur_px: float
+    ) -> _Converged | None:
+        """Gauss-Newton steps from the corners ``start`` (4, 2) px and the blur ``blur_px`` until
+        they converge (or ITERATIONS); None where the fit gives up."""
         n = cells.shape[0]
-        prepared = self.prepare(gray, corners_px, cells)
+        prepared = self.prepare(gray, start, cells, blur_px=blur_px)
         if prepared is None:
             return None
-        crop, per_cell, h = prepared
-        start = np.asarray(corners_px, np.float64).reshape(4, 2)
-        # A working px per plane unit (the plane is x/z, y/z), along x and y.
-        fx = (self.camera.fx if self.camera is not None else 1.0) / crop.shrink
-        fy = (self.camera.fy if self.camera is not None else 1.0) / crop.shrink
+        crop, per_cell, grid_to_plane = prepared
+        work_per_plane = self._work_per_plane(crop.shrink)
         square = np.array([[0.0, 0.0], [n, 0.0], [n, n], [0.0, n]])
-        theta = h.ravel()[:8].copy()
-        plane_corners = _apply(h, square)
-        sigma = self._sigma_px  # px: the blur beyond the pixel's own area
-        # What lies beyond the quiet zone (the background) blurs into the fitted pixels where cells
-        # are narrow: then the first step draws it as a channel of its own and fits its level, and
-        # later steps draw the template with that level in it (one channel is half the work).
-        across_px = _across(start).min() / n / crop.shrink  # narrowest cell, working px
-        reach = math.sqrt(sigma**2 / crop.shrink**2 + 1.0 / 12.0)  # blur and pixel area, working px
-        beyond = 0.5 * math.erfc(MARGIN_CELLS * across_px / (reach * math.sqrt(2.0))) > BEYOND_SHARE
-        drawn = template(cells, per_cell, beyond)
-        result = None
-        sel: np.ndarray | None = None
+        entries = grid_to_plane.ravel()[:8].copy()
+        plane_corners = _apply(grid_to_plane, square)
+        # Where the background blurs into the fitted pixels, the first step draws it as a channel
+        # of its own and fits its level; later steps draw it at that level (half the work).
+        drawn = template(cells, per_cell, _draws_background(start, n, crop.shrink, blur_px))
+        pixels: _Pixels | None = None
+        weight = np.ones(0)
         for iteration in range(ITERATIONS):
-            h = np.append(theta, 1.0).reshape(3, 3)
-            invertible, hinv = cv2.invert(h)
-            if not invertible:  # OpenCV's LU returns 0 for a singular matrix
-                raise np.linalg.LinAlgError("singular homography")
-            pred = render(drawn, per_cell, crop, hinv, sigma)
-            two = pred.ndim == 3
-            channels = 2 if two else 1
-            grad_x = cv2.Sobel(pred, cv2.CV_32F, 1, 0, ksize=3, scale=0.125).reshape(-1, channels)
-            grad_y = cv2.Sobel(pred, cv2.CV_32F, 0, 1, ksize=3, scale=0.125).reshape(-1, channels)
-            if sel is None:
-                # The fitted pixels: inside the quiet-zone ring and not flat (those for the levels
-                # only, one in FLAT_SAMPLE), chosen once on the first prediction.
-                uv = cv2.perspectiveTransform(crop.plane, hinv)
-                lo, hi = -MARGIN_CELLS, n + MARGIN_CELLS
-                inside = cv2.inRange(uv, (lo, lo), (hi, hi)).ravel() > 0
-                busy = inside & (np.abs(grad_x[:, 0]) + np.abs(grad_y[:, 0]) > BUSY * crop.shrink)
-                flat = np.flatnonzero(inside & ~busy)[::FLAT_SAMPLE]
-                sel = np.sort(np.concatenate([np.flatnonzero(busy), flat]))
-                count = len(sel)
-                if count < 8 * n:
+            prediction = _predict(drawn, per_cell, crop, entries, blur_px)
+            if pixels is None:
+                pixels = _select_pixels(crop, prediction, n)
+                if pixels is None:
                     return None
-                plane_sel = crop.plane.reshape(-1, 2)[sel].astype(np.float64)
-                px, py = plane_sel.T
-                obs = crop.image.ravel()[sel].astype(np.float64)
-                span = float(max(crop.width, crop.height))
-                gx = (sel % crop.width - 0.5 * crop.width) / span
-                gy = (sel // crop.width - 0.5 * crop.height) / span
-                # Rows, one per parameter (contiguous, for speed): H's 8 entries, σ, then the levels.
-                jac = np.empty((15 + channels - 1, count))
-                basis = jac[9:]
-                basis[0], basis[1], basis[2] = 1.0, gx, gy
-                weight = np.ones(count)
-                uv1 = np.ones((3, count))  # each fitted pixel's point on the cell grid, (u, v, 1)
-            value = pred.reshape(-1, channels)[sel].T.astype(np.float64)
-            # Grey levels: black and white each a plane across the marker, the background one level
-            # (linear given the rest).
-            basis[3] = value[0]
-            np.multiply(gx, value[0], out=basis[4])
-            np.multiply(gy, value[0], out=basis[5])
-            if two:
-                basis[6] = value[1]
-            lw = basis * weight
-            levels = _solve(lw @ basis.T, lw @ obs)
-            if levels[3] <= 0:  # no contrast, or inverted: not this marker
+                weight = np.ones(len(pixels.index))
+            step = _gauss_newton_step(prediction, pixels, weight, entries, blur_px, work_per_plane, crop, n)
+            if step is None:
                 return None
-            residual = obs - levels @ basis
-            contrast = levels[3] + levels[4] * gx + levels[5] * gy
-            other = levels[6] if two else 0.0  # the background's step from black
-            # Robust weights: Huber at 2 robust σ; far outliers (an occluder, a reflection) dropped.
-            used = np.abs(residual[weight > 0])
-            if len(used) < 8 * n:
-                return None
-            noise = 1.4826 * float(np.partition(used, len(used) // 2)[len(used) // 2]) + 1e-9
-            a = np.abs(residual) / (2.0 * noise)
-            weight = np.where(a <= 1.0, 1.0, 1.0 / np.maximum(a, 1e-12)) * (a < 2.5)
-            # A pixel shows the grid point (u, v) = H⁻¹ x; a change of H moves that point's image by
-            # ∂x/∂H, and the pattern under the pixel by the opposite: -∇pred · ∂x/∂H.
-            uv1[:2] = cv2.perspectiveTransform(plane_sel[:, None, :], hinv)[:, 0].T
-            # x = H (u, v, 1) / den with den = h3 · (u, v, 1), which is 1 / (hinv3 · (x, y, 1)).
-            inv_den = hinv[2, 0] * px + hinv[2, 1] * py + hinv[2, 2]
-            # The picture's gradient: each channel's times its level.
-            slope_x, slope_y = contrast * grad_x[sel, 0], contrast * grad_y[sel, 0]
-            if two:
-                slope_x += other * grad_x[sel, 1]
-                slope_y += other * grad_y[sel, 1]
-            along_x = slope_x * (-fx) * inv_den
-            along_y = slope_y * (-fy) * inv_den
-            np.multiply(uv1, along_x, out=jac[0:3])
-            np.multiply(uv1, along_y, out=jac[3:6])
-            back = -(along_x * px + along_y * py)
-            np.multiply(uv1[:2], back, out=jac[6:8])
-            lap = cv2.Laplacian(pred, cv2.CV_32F, ksize=1).reshape(-1, channels)[sel]
-            curvature = contrast * lap[:, 0] + (other * lap[:, 1] if two else 0.0)
-            np.multiply(curvature, sigma / crop.shrink**2, out=jac[8])  # ∂/∂σ = σ∇² (image px)
-            weighted = jac * weight
-            normal = weighted @ jac.T
-            # H's entries differ by orders of magnitude: solve with unit diagonal.
-            norm = np.sqrt(np.diag(normal)) + 1e-300
-            outer = np.outer(norm, norm)
-            scaled = normal / outer
-            step = _solve(scaled, (weighted @ residual) / norm) / norm
-            theta = theta + step[:8]
-            sigma = min(max(sigma + float(step[8]), 0.3), crop.reach)
-            result = (scaled, outer, noise)
-            if two:  # from now on one channel, the background at the level just fitted, in white's units
-                share = np.float32(levels[6] / levels[3])
+            entries, blur_px, weight = step.entries, step.blur_px, step.weight
+            if prediction.two:  # from now on one channel, the background at the level just fitted
+                share = np.float32(step.levels[6] / step.levels[3])  # in white's units
                 drawn = np.ascontiguousarray(drawn[..., 0] + share * drawn[..., 1])
-                jac = np.ascontiguousarray(jac[:15])
-                basis = jac[9:]
-            # Converged: no corner moves 3 thousandths of a pixel, the blur a hundredth.
-            before, plane_corners = plane_corners, _apply(np.append(theta, 1.0).reshape(3, 3), square)
+            before, plane_corners = plane_corners, _apply(np.append(entries, 1.0).reshape(3, 3), square)
             moved = np.abs(plane_corners - before)
-            if iteration >= 1 and (moved * [fx, fy]).max() * crop.shrink < 3e-3 and abs(step[8]) < 0.01:
+            moved_px = (moved * work_per_plane).max() * crop.shrink
+            if iteration >= 1 and moved_px < STOP_PX and abs(step.blur_step_px) < STOP_SIGMA_PX:
                 break
-        if result is None:
-            return None
-        if sigma >= crop.reach and crop.reach < MAX_SIGMA_PX:  # blurrier than the crop holds
-            self._sigma_px = min(2.0 * crop.reach, MAX_SIGMA_PX)
-            return self._fit(gray, corners_px, cells)
-        h = np.append(theta, 1.0).reshape(3, 3)
-        corners = self.to_pixels(plane_corners)
-        side_px = float(_sides(start).min())
-        move = float(np.abs(corners - start).max())
-        if not np.isfinite(corners).all() or move > max(1.0, MAX_MOVE_CELLS * side_px / n):
-            return None
-        scaled, outer, noise = result
-        self._sigma_px = sigma
-        cov_entries = (cv2.invert(scaled, flags=cv2.DECOMP_CHOLESKY)[1] / outer)[:8, :8] * noise**2
-        jc = _entry_jacobian(square, plane_corners, h).reshape(8, 8)  # ∂corners/∂entries
-        to_px = np.tile([fx, fy], 4) * crop.shrink
-        return corners, (jc @ cov_entries @ jc.T) * to_px[:, None] * to_px[None, :]
+        return _Converged(
+            np.append(entries, 1.0).reshape(3, 3),
+            plane_corners,
+            blur_px,
+            crop.reach,
+            step.normal,
+            work_per_plane,
+            crop.shrink,
+            iteration + 1,
+        )

@@ -19,7 +19,7 @@ import numpy as np
 
 from posedetector.geometry.camera_model import CameraModel
 from posedetector.markers import dictionaries
-from posedetector.markers.refine.common import CONTOUR_INSET_PX, corner_sigma_px, expand
+from posedetector.markers.refine.common import CONTOUR_INSET_PX, START_BLUR_PX, corner_sigma_px, expand
 from posedetector.markers.refine.edges import EdgeRefiner
 from posedetector.markers.refine.model import ModelRefiner
 from posedetector.markers.refine.template import TemplateRefiner
@@ -61,13 +61,22 @@ class OpenCVRefinement:
 
 
 class _Fits:
-    """The project's fits for one camera; ``_for`` makes them anew when the camera changes."""
+    """The project's fits for one camera, and the blur estimates they carry from marker to marker."""
 
     def __init__(self, camera: CameraModel | None) -> None:
         self.camera = camera
         self.edges = EdgeRefiner(camera)
         self.model = ModelRefiner(camera)
         self.template = TemplateRefiner(camera, self.model)
+        self.template_blur_px = START_BLUR_PX
+        self.model_blur_px = START_BLUR_PX
+        """The template fit's and the model fit's last blur estimates: where their next markers'
+        fits start (a camera's blur changes slowly)."""
+
+    @staticmethod
+    def of(fits: _Fits | None, camera: CameraModel | None) -> _Fits:
+        """``fits`` if they are for ``camera`` (the same object), else new ones for it."""
+        return fits if fits is not None and fits.camera is camera else _Fits(camera)
 
 
 class EdgeRefinement:
@@ -78,11 +87,10 @@ class EdgeRefinement:
         self._fits: _Fits | None = None
 
     def refine(self, gray: np.ndarray, found: Sequence[Found], camera: CameraModel | None) -> list[Refined]:
-        if self._fits is None or self._fits.camera is not camera:
-            self._fits = _Fits(camera)
+        self._fits = fits = _Fits.of(self._fits, camera)
         refined: list[Refined] = [(corners, None) for _, corners in found]
-        fitted = self._fits.edges.refine_many(gray, [corners for _, corners in found], self._cells)
-        for k, fit in enumerate(fitted):
+        by_edges = fits.edges.refine_many(gray, [corners for _, corners in found], self._cells)
+        for k, fit in enumerate(by_edges):
             if fit is not None:
                 refined[k] = fit
         return refined
@@ -102,20 +110,38 @@ class ModelRefinement:
         self._fits: _Fits | None = None
 
     def refine(self, gray: np.ndarray, found: Sequence[Found], camera: CameraModel | None) -> list[Refined]:
-        if self._fits is None or self._fits.camera is not camera:
-            self._fits = _Fits(camera)
-        fits = self._fits
+        self._fits = fits = _Fits.of(self._fits, camera)
         refined: list[Refined] = [(corners, None) for _, corners in found]
-        pending = []  # markers the template fit gave up on
-        for k, (marker_id, corners) in enumerate(found):
-            cells = dictionaries.marker_cells(self._dictionary, marker_id)
-            fitted = fits.template.refine(gray, expand(corners[None], CONTOUR_INSET_PX)[0], cells)
+        pending = []  # the markers the template fit gives up on
+        for k, marker in enumerate(found):
+            fitted = self._by_template(gray, marker, fits)
             if fitted is None:
                 pending.append(k)
             else:
                 refined[k] = fitted
-        if not pending:
-            return refined
+        if pending:
+            self._by_edges_and_model(gray, found, pending, fits, refined)
+        return refined
+
+    def _by_template(self, gray: np.ndarray, marker: Found, fits: _Fits) -> Refined | None:
+        """The template fit of ``marker``; None where it gives up."""
+        marker_id, corners = marker
+        cells = dictionaries.marker_cells(self._dictionary, marker_id)
+        start = expand(corners[None], CONTOUR_INSET_PX)[0]
+        outcome = fits.template.refine(gray, start, cells, fits.template_blur_px)
+        fits.template_blur_px = outcome.blur_px
+        return None if outcome.fit is None else (outcome.fit.corners_px, outcome.fit.cov_px)
+
+    def _by_edges_and_model(
+        self,
+        gray: np.ndarray,
+        found: Sequence[Found],
+        pending: list[int],
+        fits: _Fits,
+        refined: list[Refined],
+    ) -> None:
+        """The markers ``pending`` (indices into ``found``) into ``refined``: the edge fit of all
+        of them, then the model fit of each from the edge fit's corners (or OpenCV's)."""
         by_edges = fits.edges.refine_many(gray, [refined[k][0] for k in pending], self._cells)
         for k, fit in zip(pending, by_edges, strict=True):
             if fit is not None:
@@ -124,10 +150,10 @@ class ModelRefinement:
             corners, cov = refined[k]
             cells = dictionaries.marker_cells(self._dictionary, found[k][0])
             # The edge fit's uncertainty: how far the model fit may move from its corners.
-            fitted = fits.model.refine(gray, corners, cells, corner_sigma_px(cov))
-            if fitted is not None:
-                refined[k] = fitted
-        return refined
+            outcome = fits.model.refine(gray, corners, cells, corner_sigma_px(cov), fits.model_blur_px)
+            fits.model_blur_px = outcome.blur_px
+            if outcome.fit is not None:
+                refined[k] = (outcome.fit.corners_px, outcome.fit.cov_px)
 
 
 REGISTRY: dict[str, Registered] = {
