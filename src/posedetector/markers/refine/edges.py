@@ -16,8 +16,8 @@ which moves the half-way level, and so the edge, by up to a tenth of a pixel: se
 So each level is read in the middle of its cell, the next cells' levels too, and the mixing,
 whose amount follows from the blur measured on the edge itself, is undone. The border's and the
 quiet zone's levels are then each a plane across the marker, from every profile of its four
-edges: one edge's own profiles gave it a noisy level (the largest error at 480p), and one level
-per edge cannot follow light that changes along it.
+edges: one edge's own profiles give it a noisy level, and one level per edge cannot follow light
+that changes along it.
 
 Only pixels on short profiles across the edges are read, and all markers of a frame are
 processed together in one pass, so the per-call cost of numpy is paid once per frame.
@@ -71,8 +71,7 @@ _HALF_CELLS = np.array([-3.0, -1.0, 1.0, 3.0])
 """Middles of the code bit, border, quiet zone and background cells round an edge, in half cells."""
 _BILINEAR_VARIANCE = 1.0 / 6.0
 """px²: bilinear interpolation between pixels blurs the levels read between pixels by this much (on
-average over phases) beyond the blur the edge's slope shows. Measured: without it, corners on small
-cells stay 0.03 px inwards on a dark background and outwards on a light one."""
+average over phases) beyond the blur the edge's slope shows."""
 _SQRT_2PI = math.sqrt(2.0 * math.pi)
 _SPAN = 0.76  # of each edge's length, covered by its profiles
 
