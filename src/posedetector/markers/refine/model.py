@@ -379,6 +379,72 @@ class _Step:
     normal: _Normal
 
 
+def _fill_level_rows(rows: np.ndarray, prediction: _Prediction, pixels: _Pixels) -> None:
+    """Fills ``rows`` (6 or 7, N) with how each pixel's value changes with the grey levels:
+    black's plane (1, x, y), the contrast's (the same times the prediction's white channel) and,
+    with two channels, the background's step from black (times its channel)."""
+    channels = 2 if prediction.two else 1
+    value = prediction.image.reshape(-1, channels)[pixels.index].T.astype(np.float64)
+    rows[0], rows[1], rows[2] = 1.0, pixels.offset_x, pixels.offset_y
+    rows[3] = value[0]
+    np.multiply(pixels.offset_x, value[0], out=rows[4])
+    np.multiply(pixels.offset_y, value[0], out=rows[5])
+    if prediction.two:
+        rows[6] = value[1]
+
+
+def _robust_weights(residual: np.ndarray, weight: np.ndarray, n: int) -> tuple[float, np.ndarray] | None:
+    """The noise (robust σ of the ``residual`` (N,) where ``weight`` > 0) and the pixels' new
+    weights: Huber at 2 robust σ, far outliers (an occluder, a reflection) dropped. None where
+    fewer than 8 per cell of a marker of ``n`` cells were in use."""
+    used = np.abs(residual[weight > 0])
+    if len(used) < 8 * n:
+        return None
+    noise = 1.4826 * float(median_rows(used)) + 1e-9
+    z = np.abs(residual) / (2.0 * noise)
+    return noise, np.where(z <= 1.0, 1.0, 1.0 / np.maximum(z, 1e-12)) * (z < 2.5)
+
+
+def _fill_motion_rows(
+    rows: np.ndarray,
+    prediction: _Prediction,
+    pixels: _Pixels,
+    levels: np.ndarray,
+    blur_px: float,
+    work_per_plane: tuple[float, float],
+    shrink: int,
+) -> None:
+    """Fills ``rows`` (9, N) with how each pixel's value changes with the homography's 8 entries
+    and the blur σ, for the grey ``levels`` and the blur ``blur_px``. A pixel shows the grid point
+    (u, v) = H⁻¹ x; a change of H moves that point's image by ∂x/∂H, and the pattern under the
+    pixel by the opposite: -∇pred · ∂x/∂H. A Gaussian's change with σ is σ∇²."""
+    two = prediction.two
+    contrast = levels[3] + levels[4] * pixels.offset_x + levels[5] * pixels.offset_y
+    background = levels[6] if two else 0.0  # the background's step from black
+    plane_to_grid = prediction.plane_to_grid
+    px, py = pixels.plane.T
+    grid_point = np.ones((3, len(px)))  # each fitted pixel's point on the cell grid, (u, v, 1)
+    grid_point[:2] = cv2.perspectiveTransform(pixels.plane[:, None, :], plane_to_grid)[:, 0].T
+    # x = H (u, v, 1) / den with den = h3 · (u, v, 1), which is 1 / (hinv3 · (x, y, 1)).
+    inv_den = plane_to_grid[2, 0] * px + plane_to_grid[2, 1] * py + plane_to_grid[2, 2]
+    # The picture's gradient: each channel's times its level.
+    grad_x, grad_y = prediction.grad_x[pixels.index], prediction.grad_y[pixels.index]
+    slope_x, slope_y = contrast * grad_x[:, 0], contrast * grad_y[:, 0]
+    if two:
+        slope_x += background * grad_x[:, 1]
+        slope_y += background * grad_y[:, 1]
+    along_x = slope_x * (-work_per_plane[0]) * inv_den
+    along_y = slope_y * (-work_per_plane[1]) * inv_den
+    np.multiply(grid_point, along_x, out=rows[0:3])
+    np.multiply(grid_point, along_y, out=rows[3:6])
+    back = -(along_x * px + along_y * py)
+    np.multiply(grid_point[:2], back, out=rows[6:8])
+    channels = 2 if two else 1
+    laplacian = cv2.Laplacian(prediction.image, cv2.CV_32F, ksize=1).reshape(-1, channels)[pixels.index]
+    curvature = contrast * laplacian[:, 0] + (background * laplacian[:, 1] if two else 0.0)
+    np.multiply(curvature, blur_px / shrink**2, out=rows[8])  # ∂/∂σ = σ∇² (image px)
+
+
 def _gauss_newton_step(
     prediction: _Prediction,
     pixels: _Pixels,
@@ -391,60 +457,24 @@ def _gauss_newton_step(
 ) -> _Step | None:
     """One step from the homography's ``entries`` and the blur ``blur_px`` whose picture is
     ``prediction``: the levels (linear given the rest) solved first, with the pixels' robust
-    ``weight`` from the last step, then the homography and the blur. ``work_per_plane`` is
-    working px per plane unit along x and y. None where the contrast is not positive or fewer
-    than 8 per cell of the pixels are left."""
-    two = prediction.two
-    channels = 2 if two else 1
-    value = prediction.image.reshape(-1, channels)[pixels.index].T.astype(np.float64)
-    observed, offset_x, offset_y = pixels.observed, pixels.offset_x, pixels.offset_y
+    ``weight`` from the last step, then all parameters together with the new weights.
+    ``work_per_plane`` is working px per plane unit along x and y. None where the contrast is
+    not positive or fewer than 8 per cell of the pixels are left."""
+    observed = pixels.observed
     # Rows, one per parameter (contiguous, for speed): H's 8 entries, σ, then the levels.
-    jac = np.empty((15 + channels - 1, len(observed)))
+    jac = np.empty((15 + (1 if prediction.two else 0), len(observed)))
     basis = jac[9:]
-    basis[0], basis[1], basis[2] = 1.0, offset_x, offset_y
-    # Grey levels: black and white each a plane across the marker, the background one level.
-    basis[3] = value[0]
-    np.multiply(offset_x, value[0], out=basis[4])
-    np.multiply(offset_y, value[0], out=basis[5])
-    if two:
-        basis[6] = value[1]
+    _fill_level_rows(basis, prediction, pixels)
     level_rows = basis * weight
     levels = _solve(level_rows @ basis.T, level_rows @ observed)
     if levels[3] <= 0:  # no contrast, or inverted: not this marker
         return None
     residual = observed - levels @ basis
-    contrast = levels[3] + levels[4] * offset_x + levels[5] * offset_y
-    background = levels[6] if two else 0.0  # the background's step from black
-    # Robust weights: Huber at 2 robust σ; far outliers (an occluder, a reflection) dropped.
-    used = np.abs(residual[weight > 0])
-    if len(used) < 8 * n:
+    weighed = _robust_weights(residual, weight, n)
+    if weighed is None:
         return None
-    noise = 1.4826 * float(median_rows(used)) + 1e-9
-    z = np.abs(residual) / (2.0 * noise)
-    weight = np.where(z <= 1.0, 1.0, 1.0 / np.maximum(z, 1e-12)) * (z < 2.5)
-    # A pixel shows the grid point (u, v) = H⁻¹ x; a change of H moves that point's image by
-    # ∂x/∂H, and the pattern under the pixel by the opposite: -∇pred · ∂x/∂H.
-    plane_to_grid = prediction.plane_to_grid
-    px, py = pixels.plane.T
-    grid_point = np.ones((3, len(observed)))  # each fitted pixel's point on the cell grid, (u, v, 1)
-    grid_point[:2] = cv2.perspectiveTransform(pixels.plane[:, None, :], plane_to_grid)[:, 0].T
-    # x = H (u, v, 1) / den with den = h3 · (u, v, 1), which is 1 / (hinv3 · (x, y, 1)).
-    inv_den = plane_to_grid[2, 0] * px + plane_to_grid[2, 1] * py + plane_to_grid[2, 2]
-    # The picture's gradient: each channel's times its level.
-    grad_x, grad_y = prediction.grad_x[pixels.index], prediction.grad_y[pixels.index]
-    slope_x, slope_y = contrast * grad_x[:, 0], contrast * grad_y[:, 0]
-    if two:
-        slope_x += background * grad_x[:, 1]
-        slope_y += background * grad_y[:, 1]
-    along_x = slope_x * (-work_per_plane[0]) * inv_den
-    along_y = slope_y * (-work_per_plane[1]) * inv_den
-    np.multiply(grid_point, along_x, out=jac[0:3])
-    np.multiply(grid_point, along_y, out=jac[3:6])
-    back = -(along_x * px + along_y * py)
-    np.multiply(grid_point[:2], back, out=jac[6:8])
-    laplacian = cv2.Laplacian(prediction.image, cv2.CV_32F, ksize=1).reshape(-1, channels)[pixels.index]
-    curvature = contrast * laplacian[:, 0] + (background * laplacian[:, 1] if two else 0.0)
-    np.multiply(curvature, blur_px / crop.shrink**2, out=jac[8])  # ∂/∂σ = σ∇² (image px)
+    noise, weight = weighed
+    _fill_motion_rows(jac[:9], prediction, pixels, levels, blur_px, work_per_plane, crop.shrink)
     weighted = jac * weight
     normal = weighted @ jac.T
     # H's entries differ by orders of magnitude: solve with unit diagonal.

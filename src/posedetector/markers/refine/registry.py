@@ -35,8 +35,9 @@ class CornerRefiner(Protocol):
 
     def refine(self, gray: np.ndarray, found: Sequence[Found], camera: CameraModel | None) -> list[Refined]:
         """Each marker of ``found`` (in order) refined on the 8-bit gray frame it was found in.
-        A marker the refinement cannot measure keeps its corners. ``camera`` (None: pixels are
-        taken as undistorted) must be the same object from frame to frame of one camera."""
+        A marker the refinement cannot measure keeps its corners. ``camera`` is None where pixels
+        are taken as undistorted; another camera object than the last frame's starts afresh
+        what the refinement carries from marker to marker (its blur estimates)."""
         ...
 
 
