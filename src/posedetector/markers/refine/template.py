@@ -81,13 +81,14 @@ def _warp(p: np.ndarray) -> np.ndarray:
 class _BlurShape:
     """How the blur looks from the cell grid at the marker's centre.
 
-    The template's axes are the grid's turned by ``angle``; a blur of variance v working px²
-    becomes one of ``stretch[i]`` v cells² along axis i (the axes of the ellipse it becomes).
+    The template's axes are the grid's turned so that they are the axes of the ellipse a round
+    blur becomes on the grid: a blur of variance v working px² becomes one of ``stretch[i]`` v
+    cells² along axis i.
     """
 
     cos: float
     sin: float
-    """Of the template axes' angle to the grid's."""
+    """Of the angle from the grid's axes to the template's."""
     stretch: tuple[float, float]
     """Cells² per working px² along the template's two axes."""
     work_per_plane: np.ndarray
@@ -109,8 +110,7 @@ def _blur_shape(refiner: ModelRefiner, grid_to_plane: np.ndarray, n: int, shrink
     (cells → plane), on a crop shrunk ``shrink`` times; ``refiner`` maps the plane to px.
     Raises LinAlgError where the homography is degenerate there."""
     centre = n / 2.0
-    # Finite differences: a hundredth of a cell on the grid, a small step on the plane (about a
-    # thousandth of a pixel either way).
+    # Finite differences: a hundredth of a cell on the grid, a small step on the plane.
     plane_step = 1e-6 if refiner.camera is not None else 1e-3
     probes = np.array([[[centre, centre], [centre + 0.01, centre], [centre, centre + 0.01]]])
     on_plane = cv2.perspectiveTransform(probes, grid_to_plane)[0]
@@ -213,7 +213,7 @@ def _draw_template(
     sigma_y = math.sqrt(max(grid.blur_var * second * per_cell**2 - 1.0 / 12.0, 1e-4))
     both = cv2.GaussianBlur(both, (0, 0), sigmaX=sigma_x, sigmaY=sigma_y)
     white = cv2.add(both[..., 0], both[..., 1])  # the pattern, white all round
-    per_s = 0.125 * grid.fit_half  # Sobel's 3x3 sums 8 differences; samples per unit of s
+    per_s = 0.125 * grid.fit_half  # 3x3 Sobel: 8 times the gradient per sample; fit_half samples per s
     to_sigma = 0.25 * per_cell**2 * blur_px / shrink**2
     channels = [
         white,
