@@ -111,7 +111,16 @@ def test_synthetic_board_is_not_taken_for_the_synthetic_camera() -> None:
     assert SourceSpec.parse("synthetic-board:5") == SourceSpec("synthetic-board", seed=5)
     assert not is_synthetic("synthetic-board") and not is_synthetic("synthetic-board:5")
     assert is_synthetic("synthetic") and is_synthetic(" synthetic:4 ")
-    assert not is_synthetic("synthetic:abc") and not is_synthetic("/no/such/file")
+    assert not is_synthetic("/no/such/file") and not is_synthetic("~nosuchuser/clip.mp4")
+    assert is_synthetic("synthetic:abc")  # the synthetic camera's, so its own message refuses the seed
+    with pytest.raises(InputError, match="bad source 'synthetic:abc'"):
+        SourceSpec.parse("synthetic:abc")
+
+
+def test_an_unknown_users_home_is_a_source_not_found() -> None:
+    with pytest.raises(SourceError, match="not found"):
+        SourceSpec.parse("~nosuchuser/clip.mp4")
+    assert SourceSpec("video", path="~nosuchuser/clip.mp4").kind == "video"
     board = make_source(CameraSettings("synthetic-board:5", 320, 240))
     marker = make_source(CameraSettings("synthetic:5", 320, 240))
     assert isinstance(board, SyntheticBoardSource) and type(marker) is SyntheticSource

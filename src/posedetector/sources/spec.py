@@ -12,8 +12,8 @@ images             a folder                       ``path`` (as given: ``~`` not 
 video              a file                         ``path``
 =================  =============================  =====================================
 
-``str(spec)`` gives the text back, so ``str(SourceSpec.parse(text)) == text.strip()``: settings keyed
-by the source string (saved calibrations) keep their keys.
+``str(spec)`` writes the source back in its plain form (``synthetic:007`` parses as, and is written
+back as, ``synthetic:7``); settings stay keyed by the text the operator gave.
 """
 
 from __future__ import annotations
@@ -102,7 +102,7 @@ class SourceSpec:
             return cls("camera", index=int(s))
         if s.startswith(DEVICE_PREFIX):
             return cls("device", path=s)
-        where = Path(s).expanduser()
+        where = _expanded(s)
         if where.is_dir():
             return cls("images", path=s)
         if where.is_file():
@@ -126,7 +126,15 @@ class SourceSpec:
     @property
     def file(self) -> Path | None:
         """The folder or video file, ``~`` expanded (``None`` for other kinds)."""
-        return Path(self.path).expanduser() if self.kind in ("images", "video") and self.path else None
+        return _expanded(self.path) if self.kind in ("images", "video") and self.path else None
+
+
+def _expanded(path: str) -> Path:
+    """``path`` with ``~`` expanded; raises :class:`SourceError` for a ``~user`` that does not exist."""
+    try:
+        return Path(path).expanduser()
+    except RuntimeError:  # pathlib's "Could not determine home directory"
+        raise SourceError(f"source {path!r} not found: no such user's home", hint=NOT_FOUND_HINT) from None
 
 
 def _whole(text: str) -> bool:
@@ -135,11 +143,9 @@ def _whole(text: str) -> bool:
 
 
 def is_synthetic(text: str) -> bool:
-    """``text`` names the synthetic marker camera (``synthetic[:SEED]``; not ``synthetic-board``).
+    """``text`` names the synthetic marker camera: ``synthetic`` or ``synthetic:…`` (not ``synthetic-board``).
 
-    False for anything that does not parse (it names no synthetic camera).
+    Reads the name only, never the disk, so it cannot fail (it runs on every screen); a malformed
+    seed is for :meth:`SourceSpec.parse` to refuse, with the synthetic camera's own message.
     """
-    try:
-        return SourceSpec.parse(text).kind == "synthetic"
-    except (InputError, SourceError):
-        return False
+    return text.strip().partition(":")[0] == SYNTHETIC
