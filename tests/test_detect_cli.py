@@ -274,3 +274,26 @@ def test_detect_help_documents_csv(capsys: pytest.CaptureFixture) -> None:
         main(["detect", "--help"])
     out = capsys.readouterr().out
     assert "--csv PATH|-" in out and "CSV row per marker" in " ".join(out.split())
+
+
+def test_a_bad_csv_path_leaves_the_json_lines_file_as_it_was(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    jsonl = tmp_path / "poses.jsonl"
+    jsonl.write_text('{"old": "data"}\n')
+    for bad in (str(tmp_path / "no-such-folder" / "p.csv"), str(tmp_path)):
+        code, _, err = run_cli(["detect", "--jsonl", str(jsonl), "--csv", bad, "--max-frames", "2"], capsys)
+        assert code == 2 and err.count("\n") == 1 and f"cannot write --csv {bad}" in err
+        assert jsonl.read_text() == '{"old": "data"}\n'
+
+
+def test_the_csv_is_the_same_with_or_without_the_json_lines(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """Writing poses turns the live table's filter off by default, whichever files are written."""
+    alone, beside = tmp_path / "alone.csv", tmp_path / "beside.csv"
+    assert run_cli(["detect", "--csv", str(alone), "--max-frames", "5"], capsys)[0] == 0
+    args = ["detect", "--csv", str(beside), "--jsonl", str(tmp_path / "p.jsonl"), "--max-frames", "5"]
+    assert run_cli(args, capsys)[0] == 0
+    rows = alone.read_text().splitlines()
+    assert len(rows) > 5 and rows == beside.read_text().splitlines()

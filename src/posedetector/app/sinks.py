@@ -7,6 +7,7 @@ import json
 import os
 import sys
 import time
+from pathlib import Path
 from typing import Protocol, TextIO
 
 from posedetector.errors import InputError
@@ -19,6 +20,25 @@ class Sink(Protocol):
     def __call__(self, result: FrameResult) -> None: ...
 
     def close(self) -> None: ...
+
+
+def check_writable(path: str, flag: str) -> None:
+    """Raises the :class:`InputError` opening ``path`` would (``flag`` names it), without opening it.
+
+    So that a command writing two files refuses a bad second one before it empties the first.
+    """
+    if path == "-":
+        return
+    target = Path(path)
+    problem = None
+    if target.is_dir():
+        problem = "Is a directory"
+    elif not target.parent.is_dir():
+        problem = "No such file or directory"
+    elif not os.access(target if target.exists() else target.parent, os.W_OK):
+        problem = "Permission denied"
+    if problem:
+        raise InputError(f"cannot write {flag} {path}: {problem}")
 
 
 def _open_text(path: str, flag: str) -> tuple[TextIO, bool]:

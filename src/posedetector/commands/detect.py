@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from posedetector.app import resolve
-from posedetector.app.sinks import ConsoleTable, CsvSink, JsonlSink, Sink
+from posedetector.app.sinks import ConsoleTable, CsvSink, JsonlSink, Sink, check_writable
 from posedetector.commands.common import add_source_args, add_tag_args, camera_settings, tag_settings
 from posedetector.errors import InputError
 from posedetector.markers.detector import REFINEMENTS
@@ -56,7 +56,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--filter",
         action=argparse.BooleanOptionalAction,
         default=None,
-        help="One Euro temporal filter on poses (default: on for the live table, off with --jsonl; "
+        help="One Euro temporal filter on poses (default: on for the live table, off when poses are "
+        "written with --jsonl or --csv; "
         "about 1/3 frame of lag at 0.2 m/s)",
     )
     p.add_argument(
@@ -86,7 +87,8 @@ def run(args: argparse.Namespace) -> int:
         hints = source.hints
         camera = resolve.camera_model(args.calib, source)
         tags = tag_settings(args, hints.dictionary, hints.marker_mm, hints.marker_sizes_mm)
-        use_filter = args.jsonl is None if args.filter is None else args.filter
+        writing = args.jsonl is not None or args.csv is not None
+        use_filter = not writing if args.filter is None else args.filter
         tracking = spec.kind != "images" if args.tracking is None else args.tracking
         objects = [load_object(f) for f in args.object]
         pipeline = PosePipeline(
@@ -114,6 +116,9 @@ def run(args: argparse.Namespace) -> int:
 
 def _open_sinks(args: argparse.Namespace, title: str) -> list[Sink]:
     """JSON lines (``--jsonl``) or the live table, and the CSV (``--csv``); closes what opened on an error."""
+    for path, flag in ((args.jsonl, "--jsonl"), (args.csv, "--csv")):
+        if path:
+            check_writable(path, flag)  # before either file is emptied
     sinks: list[Sink] = [JsonlSink(args.jsonl) if args.jsonl else ConsoleTable(title=title)]
     if args.csv:
         try:
