@@ -138,6 +138,6 @@ def test_the_verdict_levels_of_rms_and_held_out_error_are_the_verdicts_own() -> 
     assert heldout_level(0.14, 0.05) == GOOD and heldout_level(0.16, 0.05) == USABLE
     assert heldout_level(1.0, 0.9) == REDO
     ci = {"fx": 0.1, "fy": 0.1, "cx": 0.1, "cy": 0.1}
-    for rms in (0.3, 0.7, 1.2):
+    for rms, level in ((0.3, GOOD), (0.7, USABLE), (1.2, REDO)):  # all else good: the RMS decides
         judged = verdict(20, rms, ci, None, None, [5, 5, 5, 5])
-        assert judged.level == rms_level(rms), (rms, judged)
+        assert judged.level == level, (rms, judged)

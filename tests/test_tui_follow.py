@@ -11,9 +11,10 @@ from pathlib import Path
 import pytest
 from textual.widgets import Input, Select
 
+from posedetector.app.follow_session import OTHER_PORT
 from posedetector.io.settings import CameraSettings
 from posedetector.io.settings_file import Settings, load_settings
-from posedetector.tui.screens.follow import OTHER, FollowScreen
+from posedetector.tui.screens.follow import FollowScreen
 from posedetector.tui.screens.home import HomeScreen
 from test_tui_support import make_test_app, real_camera_settings, temp_settings, wait_for, widget_text
 
@@ -126,7 +127,7 @@ def test_faults_are_messages_and_the_servos_are_made_safe(settings_path: Path) -
                 # The board still hears us (it relaxes) but garbles every reply, the acknowledgement too.
                 ("sim://line?garble_after=25", "garbled reply", "told the servos to relax, not acknowledged"),
             ):
-                screen.query_one("#port", Select).value = OTHER
+                screen.query_one("#port", Select).value = OTHER_PORT
                 await pilot.pause()
                 other = screen.query_one("#port-other", Input)
                 assert other.display

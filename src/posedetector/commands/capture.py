@@ -16,9 +16,10 @@ from posedetector.calibration import (
     format_grid,
 )
 from posedetector.calibration.capture import KEPT, NOT_FOUND
-from posedetector.commands.calibrate import add_pattern_args, pattern_flags, pattern_spec, safe_name
+from posedetector.commands.calibrate import add_pattern_args, pattern_flags, pattern_spec
 from posedetector.commands.common import add_source_args, camera_settings
 from posedetector.errors import InputError
+from posedetector.io.calibration_files import safe_name
 from posedetector.io.settings import CameraSettings
 from posedetector.sources import FrameSource, make_source
 from posedetector.sources.spec import SYNTHETIC_BOARD, SourceSpec

@@ -5,10 +5,9 @@ from __future__ import annotations
 import argparse
 
 from posedetector.app import resolve
-from posedetector.geometry.camera_model import CameraModel
 from posedetector.io.settings import CameraSettings, TagSettings
 from posedetector.markers import dictionaries
-from posedetector.sources.base import FrameSource, SceneHints
+from posedetector.sources.base import SceneHints
 
 
 def add_source_args(p: argparse.ArgumentParser) -> None:
@@ -65,8 +64,3 @@ def tag_settings(
     sizes = dict(TagSettings.parse_marker_size(text) for text in args.marker_size)
     hints = SceneHints(dictionary=hint_dict, marker_mm=hint_mm, marker_sizes_mm=dict(hint_sizes))
     return resolve.marker_settings(hints, dictionary, args.marker_mm, sizes)
-
-
-def camera_model(calib: str | None, source: FrameSource) -> CameraModel:
-    """The camera model from ``--calib``, else the one the source knows (see :func:`resolve.camera_model`)."""
-    return resolve.camera_model(calib, source)

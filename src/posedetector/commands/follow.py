@@ -5,12 +5,18 @@ from __future__ import annotations
 import argparse
 import sys
 
-from posedetector.app.follow_session import FollowConfig, FollowConsole, FollowSession, sigint_stops
+from posedetector.app import resolve
+from posedetector.app.follow_session import (
+    FollowConfig,
+    FollowConsole,
+    FollowSession,
+    protocol_of,
+    sigint_stops,
+)
 from posedetector.app.sinks import JsonlSink
 from posedetector.commands.common import (
     add_source_args,
     add_tag_args,
-    camera_model,
     camera_settings,
     tag_settings,
 )
@@ -24,7 +30,7 @@ from posedetector.pantilt.controller import ControllerConfig
 from posedetector.pantilt.errors import PanTiltConfigError, PanTiltError
 from posedetector.sources import FrameSource, make_source
 from posedetector.sources.base import SourceInfo
-from posedetector.sources.spec import SYNTHETIC, SourceSpec
+from posedetector.sources.spec import SourceSpec, is_synthetic
 
 ORDER = 30
 
@@ -129,14 +135,12 @@ def run(args: argparse.Namespace) -> int:
     if args.max_frames is not None and args.max_frames < 1:
         raise InputError(f"--max-frames {args.max_frames} must be at least 1")
     # the synthetic camera rides the simulated head; a malformed seed is refused here, in one line
-    spec = SourceSpec.parse(args.source) if args.source.strip().partition(":")[0] == SYNTHETIC else None
+    spec = SourceSpec.parse(args.source) if is_synthetic(args.source) else None
     synthetic = spec is not None
     url = args.pantilt or ("sim://maestro" if synthetic else None)
     if url is None:
         raise PanTiltConfigError("give --pantilt PORT (e.g. /dev/ttyACM0) and --protocol maestro|line")
-    protocol = args.protocol
-    if protocol is None and url.startswith("sim://"):
-        protocol = url[len("sim://") :].split("?", 1)[0]
+    protocol = args.protocol or protocol_of(url)
     if protocol is None:
         raise PanTiltConfigError(f"give --protocol maestro or --protocol line for {url}")
     if args.sim_latency_frames < 0:
@@ -177,7 +181,7 @@ def run(args: argparse.Namespace) -> int:
     def pose_setup(source: FrameSource, info: SourceInfo) -> tuple[CameraModel, TagSettings, str]:
         hints = source.hints
         tags = tag_settings(args, hints.dictionary, hints.marker_mm, hints.marker_sizes_mm)
-        return camera_model(args.calib, source), tags, ""
+        return resolve.camera_model(args.calib, source), tags, ""
 
     session = FollowSession(config, make_source, pose_setup)
     interrupted = False

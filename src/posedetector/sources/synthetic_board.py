@@ -120,7 +120,11 @@ class WavingBoardSource(FrameSource):
 
     def open(self) -> SourceInfo:
         clock = self.clock.open()
-        board = self.board.open()
+        try:
+            board = self.board.open()
+        except BaseException:
+            self.clock.close()  # the camera behind the clock is opened only once; let it go
+            raise
         self._info = dataclasses.replace(board, fps=clock.fps or board.fps)
         return self._info
 

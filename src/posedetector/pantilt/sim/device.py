@@ -3,8 +3,8 @@
 Each device eats the bytes a host writes (:meth:`SimDevice.feed`) and returns the bytes it would
 answer, with the board's own pulse dynamics (Maestro speed/acceleration in its units and 10 ms
 update period; the line firmware's ``S``/``A`` limits in 1 ms steps) evaluated at ``clock()``.
-They are reached through pyserial (``sim://maestro``, ``sim://line``; see ``protocol_sim``) or on a
-pty (``pty_sim``), and can inject the faults a real link has: no reply, garbled replies, a
+They are reached through pyserial (``sim://maestro``, ``sim://line``; see ``pantilt.sim.protocol_sim``)
+or on a pty (``pantilt.sim.pty``), and can inject the faults a real link has: no reply, garbled replies, a
 missing banner, an unplug after N commands.
 """
 

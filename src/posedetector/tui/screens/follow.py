@@ -27,7 +27,6 @@ from textual.containers import Horizontal, Vertical
 from textual.widgets import Button, ContentSwitcher, Input, Static
 
 from posedetector.app.follow_session import (
-    OTHER_PORT,
     FollowSession,
     FollowSource,
     read_follow_form,
@@ -48,7 +47,6 @@ from posedetector.tui.widgets.pantilt_port import PanTiltPortForm
 from posedetector.tui.widgets.pose_overlay import FollowDisplay
 from posedetector.tui.widgets.preview import Preview
 
-OTHER = OTHER_PORT
 """The port choice "Other port or URL ..."."""
 HELP = """\
 **Follow a marker with a pan-tilt unit**: the camera rides on the unit (eye-in-hand) and is turned to keep
