@@ -53,27 +53,42 @@ def _build(tmp: Path, hook: str, source: Path) -> Path:
     return out / p.stdout.strip().splitlines()[-1]
 
 
+BUILD_LEFTOVERS = {".git", "__pycache__", ".venv", "build", "dist", ".pytest_cache", ".ruff_cache"}
+
+
+def clone_files() -> list[str]:
+    """The files a clone holds, relative to the repository: no build leftovers (such as an egg-info
+    whose file list would hide a missing package-data entry).
+
+    In a git checkout, git's list (tracked and new files, nothing ignored); in a copy without git
+    (an unpacked archive), every file outside the usual build and cache folders.
+    """
+    listed = subprocess.run(
+        ["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"], cwd=REPO, capture_output=True
+    )
+    if listed.returncode == 0 and (REPO / ".git").exists():
+        names = [n for n in listed.stdout.decode().split("\0") if n and (REPO / n).is_file()]
+    else:
+        names = [
+            str(p.relative_to(REPO))
+            for p in REPO.rglob("*")
+            if p.is_file()
+            and not any(
+                part in BUILD_LEFTOVERS or part.endswith(".egg-info") for part in p.relative_to(REPO).parts
+            )
+        ]
+    assert "pyproject.toml" in names and "src/posedetector/__init__.py" in names
+    return names
+
+
 @pytest.fixture(scope="module")
 def built(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """(sdist, wheel): the sdist from the checkout, the wheel from the unpacked sdist."""
     tmp = tmp_path_factory.mktemp("dist")
-    # A copy of what a clone holds (tracked and new files, nothing ignored): no build leftovers,
-    # such as an egg-info whose file list would hide a missing package-data entry.
-    listed = (
-        subprocess.run(
-            ["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
-            cwd=REPO,
-            capture_output=True,
-            check=True,
-        )
-        .stdout.decode()
-        .split("\0")
-    )
     clone = tmp / "clone"
-    for name in filter(None, listed):
-        if (REPO / name).is_file():
-            (clone / name).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(REPO / name, clone / name)
+    for name in clone_files():
+        (clone / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(REPO / name, clone / name)
     sdist = _build(tmp, "build_sdist", clone)
     with tarfile.open(sdist) as tar:
         tar.extractall(tmp / "unpacked", filter="data")
