@@ -15,7 +15,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="write marker PNGs and print-ready SVG/PDF sheets",
         description=(
             "Write one PNG per marker id and SVG/PDF sheets of all ids. The black square's outer edge is "
-            "--size-px in the PNGs and exactly --marker-mm on paper when printed at 100 %% (actual size); "
+            "--size-px in the PNGs and exactly --marker-mm on paper when printed at 100 % (actual size); "
             "each marker has a 1-cell white quiet zone, a label and a 50 mm scale bar to check the print."
         ),
     )
