@@ -9,11 +9,10 @@ from typing import ClassVar
 import cv2
 import numpy as np
 from rich.text import Text
-from textual import on
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
-from textual.containers import Grid, Horizontal, Vertical
-from textual.widgets import Button, ContentSwitcher, DataTable, Static
+from textual.containers import Horizontal, Vertical
+from textual.widgets import ContentSwitcher, DataTable, Static
 
 from posedetector.app.live import Processed
 from posedetector.app.overlay import annotate
@@ -29,6 +28,7 @@ from posedetector.pose.filters import PoseFilter
 from posedetector.sources.base import Frame, FrameSource, SourceInfo
 from posedetector.tui.messages import FrameProcessed, SourceClosed, SourceFailed, SourceOpened
 from posedetector.tui.screens.base import CalibrationChoices, LiveScreen
+from posedetector.tui.widgets.needs_calibration import NeedsCalibration
 from posedetector.tui.widgets.pose_overlay import pose_overlay
 from posedetector.tui.widgets.preview import Preview
 
@@ -112,20 +112,9 @@ class DetectScreen(CalibrationChoices, LiveScreen):
                     yield Preview("", id="preview")
                     yield Static("", id="detect-info", classes="side")
                 yield DataTable(id="poses", cursor_type="none", zebra_stripes=True)
-            with Vertical(id="needs-calibration"):
-                yield Static("", id="needs-text")
-                with Grid(id="needs-options"):
-                    yield Button(
-                        "Use the synthetic camera", id="use-synthetic", variant="primary", compact=True
-                    )
-                    yield Static("Try detection now on the built-in, exactly calibrated camera.")
-                    yield Button("Load a calibration file", id="load-calibration", compact=True)
-                    yield Static(
-                        "One you already have: ROS or OpenCV YAML/XML/JSON, or the original's folder with "
-                        "calibration_matrix.npy and distortion_coefficients.npy."
-                    )
-                    yield Button("Calibrate this camera", id="go-calibrate", compact=True)
-                    yield Static("Go to the Calibrate screen (menu item 2).")
+            yield NeedsCalibration(
+                "", "Try detection now on the built-in, exactly calibrated camera.", id="needs-calibration"
+            )
 
     def on_mount(self) -> None:
         self.sub_title = "Detect pose (eye-to-hand)"
@@ -166,23 +155,10 @@ class DetectScreen(CalibrationChoices, LiveScreen):
             f"{why} Without its focal length and lens distortion the distances would be wrong, so "
             f"detection does not start for {name} ({camera.source}). What you can do:",
         )
-        self.query_one("#needs-text", Static).update(text)
         self.query_one("#detect-switcher", ContentSwitcher).current = "needs-calibration"
         self.refresh_bindings()
-        self.query_one("#use-synthetic", Button).focus()
+        self.query_one(NeedsCalibration).show(text)
         self.hint("Not started: no calibration for this camera. Choose one of the three (Tab, Enter).", True)
-
-    @on(Button.Pressed, "#use-synthetic")
-    def _use_synthetic(self) -> None:
-        self.use_synthetic_camera()
-
-    @on(Button.Pressed, "#go-calibrate")
-    def _go_calibrate(self) -> None:
-        self.go_calibrate()
-
-    @on(Button.Pressed, "#load-calibration")
-    def _load_calibration(self) -> None:
-        self.pick_calibration_file()
 
     # ------------------------------------------------------------------ worker side
 

@@ -23,8 +23,8 @@ class NeedsCalibration(Vertical):
 
     def compose(self) -> ComposeResult:
         p = self.prefix
-        yield Static("", id=f"{p}needs-text")
-        with Grid(id=f"{p}needs-options"):
+        yield Static("", id=f"{p}needs-text", classes="needs-text")
+        with Grid(id=f"{p}needs-options", classes="needs-options"):
             yield Button("Use the synthetic camera", id=f"{p}use-synthetic", variant="primary", compact=True)
             yield Static(self.synthetic_note)
             yield Button("Load a calibration file", id=f"{p}load-calibration", compact=True)
