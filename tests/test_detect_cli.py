@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
+from calibration_helpers import pinhole_calibration
 from posedetector.cli import main
 from posedetector.geometry.transforms import rotation_angle_deg, rvec_to_matrix
 from posedetector.io.settings import CameraSettings
@@ -101,16 +102,6 @@ def test_live_table_without_tty(capsys: pytest.CaptureFixture) -> None:
     assert "marker in camera" in out and "camera in marker" in out
 
 
-def _write_calib(path: Path, width: int, height: int) -> Path:
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
-    fs.write("image_width", width)
-    fs.write("image_height", height)
-    fs.write("camera_matrix", np.array([[600.0, 0, width / 2], [0, 600, height / 2], [0, 0, 1]]))
-    fs.write("distortion_coefficients", np.zeros((1, 5)))
-    fs.release()
-    return path
-
-
 @pytest.fixture
 def image_folder(tmp_path: Path) -> Path:
     folder = tmp_path / "imgs"
@@ -126,7 +117,12 @@ def image_folder(tmp_path: Path) -> Path:
         (lambda t, f: ["--source", str(f), "--calib", str(_garbage(t))], "garbage.yaml"),
         (lambda t, f: ["--source", str(f)], "no calibration"),
         (
-            lambda t, f: ["--source", str(f), "--calib", str(_write_calib(t / "c.yaml", 800, 800))],
+            lambda t, f: [
+                "--source",
+                str(f),
+                "--calib",
+                str(pinhole_calibration(t / "c.yaml", 800, 800)),
+            ],
             "aspect ratio",
         ),
         (lambda t, f: ["--source", str(f), "--calib", str(t)], "calibration_matrix.npy"),
@@ -168,7 +164,7 @@ def test_corrupt_video_mid_run_is_a_clear_error(tmp_path: Path, capsys: pytest.C
     writer.release()
     data = video.read_bytes()
     video.write_bytes(data[: len(data) // 2])
-    calib = _write_calib(tmp_path / "c.yaml", 320, 240)
+    calib = pinhole_calibration(tmp_path / "c.yaml", 320, 240)
     code, out, err = run_cli(
         ["detect", "--source", str(video), "--calib", str(calib), "--jsonl", "-"], capsys
     )

@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
+from calibration_helpers import pinhole_calibration
 from posedetector.app import resolve
 from posedetector.app.status import for_the_app
 from posedetector.errors import CalibrationFileError
@@ -15,16 +16,6 @@ from posedetector.io.settings import CameraSettings, TagSettings
 from posedetector.io.settings_file import Settings
 from posedetector.sources import make_source
 from posedetector.sources.base import SceneHints
-
-
-def _calibration(path: Path, width: int, height: int) -> Path:
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
-    fs.write("image_width", width)
-    fs.write("image_height", height)
-    fs.write("camera_matrix", np.array([[600.0, 0, width / 2], [0, 600, height / 2], [0, 0, 1]]))
-    fs.write("distortion_coefficients", np.zeros((1, 5)))
-    fs.release()
-    return path
 
 
 @pytest.fixture
@@ -49,7 +40,7 @@ def test_the_command_line_takes_calib_else_the_exact_model_else_says_what_to_do(
             f"no calibration for {where}: give --calib FILE (make one in the Calibrate screen), "
             "or try the synthetic camera"
         )
-        model = resolve.camera_model(str(_calibration(tmp_path / "c.yaml", 320, 240)), images)
+        model = resolve.camera_model(str(pinhole_calibration(tmp_path / "c.yaml", 320, 240)), images)
         assert model.image_size == (320, 240) and model.camera_matrix[0, 0] == 600.0
     with make_source(CameraSettings("synthetic", 320, 240)) as synthetic:
         assert resolve.camera_model(None, synthetic) is synthetic.hints.camera_model
@@ -78,7 +69,7 @@ def test_the_app_takes_the_saved_calibration_and_the_settings_markers(tmp_path: 
         with pytest.raises(CalibrationFileError, match=f"no calibration for {folder}"):
             resolve.camera_and_tags(settings, camera, source, source.info)
         # Calibrated at twice the size: the model is scaled to the frames.
-        saved = settings.with_calibration(camera.source, _calibration(tmp_path / "c.yaml", 640, 480))
+        saved = settings.with_calibration(camera.source, pinhole_calibration(tmp_path / "c.yaml", 640, 480))
         with pytest.warns(UserWarning, match="intrinsics scaled"):
             model, got, detail = resolve.camera_and_tags(saved, camera, source, source.info)
     assert model.image_size == (320, 240) and model.camera_matrix[0, 0] == pytest.approx(300.0)
