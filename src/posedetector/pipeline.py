@@ -47,7 +47,7 @@ class PosePipeline:
     """Above this error ratio the two IPPE poses are too close to call from one frame."""
     SEPARATED = 16.0
     """Nor can they be called unless the second explains the corners worse by this χ² (4 σ) for
-    the corners' measured noise: on a small marker at 900 mm a wrong pose won by a ratio of 0.51."""
+    the corners' measured noise (why the ratio alone is not enough: docs/algorithms.md, Streams)."""
     REFERENCE_S = 1.0
     """How long an unambiguous pose stays the reference for a marker's ambiguous views, s."""
 
