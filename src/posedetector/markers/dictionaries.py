@@ -115,6 +115,8 @@ def parse_ids(spec: str, name: str) -> list[int]:
                 lo, hi = int(lo_s), int(hi_s)
                 if hi < lo:
                     raise InputError(f"bad id range {part!r}: {hi} is below {lo}")
+                for end in (lo, hi):  # before the range is built, so 0-99999999999 builds nothing
+                    check_id(name, end)
                 ids.update(range(lo, hi + 1))
             else:
                 ids.add(int(part))

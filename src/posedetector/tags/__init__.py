@@ -10,18 +10,20 @@
 """
 
 from posedetector.tags.formats import FORMATS, generate, parse_formats
-from posedetector.tags.images import marker_bits, marker_image, write_png
+from posedetector.tags.images import MAX_SIZE_PX, check_size_px, marker_bits, marker_image, write_png
 from posedetector.tags.layout import PAPER_MM, Group, Page, Rect, Text, layout_sheet, marker_label
 from posedetector.tags.pdf import pdf_bytes, write_pdf_sheet
 from posedetector.tags.svg import svg_page_paths, write_svg_sheet
 
 __all__ = [
     "FORMATS",
+    "MAX_SIZE_PX",
     "PAPER_MM",
     "Group",
     "Page",
     "Rect",
     "Text",
+    "check_size_px",
     "generate",
     "layout_sheet",
     "marker_bits",

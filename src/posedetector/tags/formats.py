@@ -8,7 +8,7 @@ from pathlib import Path
 
 from posedetector.errors import InputError
 from posedetector.markers.dictionaries import check_id, info
-from posedetector.tags.images import marker_image, write_png
+from posedetector.tags.images import check_size_px, marker_image, write_png
 from posedetector.tags.layout import check_marker_mm, layout_sheet, paper_size_mm
 from posedetector.tags.pdf import write_pdf_sheet
 from posedetector.tags.svg import write_svg_sheet
@@ -47,6 +47,7 @@ def generate(
         raise InputError("no marker ids given")
     if not size_px > 0:
         raise InputError(f"--size-px must be a positive number of pixels, got {size_px}")
+    check_size_px(size_px)
     check_marker_mm(marker_mm)
     paper_size_mm(paper)
     if "png" in fmts:

@@ -16,11 +16,24 @@ from posedetector.errors import InputError
 from posedetector.markers.dictionaries import check_id, get_dictionary, info
 from posedetector.tags.files import write_file
 
+MAX_SIZE_PX = 10_000
+"""The largest black square a PNG may have, px: 42 cm at 600 dpi, beyond any printer's sheet, and an
+image of about 140 MB (gray, quiet zone included) while it is drawn."""
+
 
 def check_quiet_zone(quiet_zone_cells: int) -> None:
     """Raise :class:`InputError` unless ``quiet_zone_cells`` is a whole number >= 0."""
     if int(quiet_zone_cells) != quiet_zone_cells or quiet_zone_cells < 0:
         raise InputError(f"quiet zone must be a whole number of cells >= 0, got {quiet_zone_cells}")
+
+
+def check_size_px(size_px: int, flag: str = "--size-px") -> None:
+    """Raise :class:`InputError` (naming ``flag``) unless ``size_px`` is at most :data:`MAX_SIZE_PX`."""
+    if size_px > MAX_SIZE_PX:
+        raise InputError(
+            f"{flag} {size_px} is too large: a marker PNG is at most {MAX_SIZE_PX} px "
+            f"({MAX_SIZE_PX / 600 * 25.4 / 10:.0f} cm at 600 dpi)"
+        )
 
 
 def marker_bits(dictionary_name: str, marker_id: int) -> np.ndarray:
@@ -51,6 +64,7 @@ def marker_image(
     """
     bits = marker_bits(dictionary_name, marker_id)
     cells = bits.shape[0]
+    check_size_px(size_px)
     if int(size_px) != size_px or size_px < cells:
         raise InputError(
             f"size {size_px} px is too small for {info(dictionary_name).name}: its marker is {cells} cells "
