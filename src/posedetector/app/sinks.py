@@ -7,10 +7,10 @@ import json
 import os
 import sys
 import time
-from pathlib import Path
 from typing import Protocol, TextIO
 
 from posedetector.errors import InputError
+from posedetector.io.files import check_output_file
 from posedetector.pipeline import FrameResult
 
 
@@ -23,28 +23,19 @@ class Sink(Protocol):
 
 
 def check_writable(path: str, flag: str) -> None:
-    """Raises the :class:`InputError` opening ``path`` would (``flag`` names it), without opening it.
+    """Raises the :class:`InputError` opening ``path`` would (``flag`` names it), without opening it:
+    ``-``, a regular file or a new file in an existing folder; never a folder, a device or a FIFO.
 
     So that a command writing two files refuses a bad second one before it empties the first.
     """
-    if path == "-":
-        return
-    target = Path(path)
-    problem = None
-    if target.is_dir():
-        problem = "Is a directory"
-    elif not target.parent.is_dir():
-        problem = "No such file or directory"
-    elif not os.access(target if target.exists() else target.parent, os.W_OK):
-        problem = "Permission denied"
-    if problem:
-        raise InputError(f"cannot write {flag} {path}: {problem}")
+    check_output_file(path, flag)
 
 
 def _open_text(path: str, flag: str) -> tuple[TextIO, bool]:
     """``path`` opened for writing (``-``: stdout, not owned); ``flag`` names it in the error."""
     if path == "-":
         return sys.stdout, False
+    check_output_file(path, flag or None)  # a FIFO would block the open, a device swallow the poses
     try:
         return open(path, "w", newline="", encoding="utf-8"), True  # noqa: SIM115
     except OSError as e:

@@ -23,6 +23,7 @@ from posedetector.calibration.patterns import Detection, PatternDetector, Patter
 from posedetector.calibration.views import DEFAULT_MAX_BLUR_PX
 from posedetector.errors import InputError
 from posedetector.io.calibration_files import write_atomic
+from posedetector.io.files import read_input_file
 from posedetector.sources.base import Frame
 
 CAPTURE_FILE = "capture.json"
@@ -238,7 +239,7 @@ def read_capture_meta(folder: str | Path) -> dict[str, Any] | None:
     """The ``capture.json`` a capture left in ``folder``, or None."""
     p = Path(folder) / CAPTURE_FILE
     try:
-        data = json.loads(p.read_text())
-    except (OSError, ValueError):
+        data = json.loads(read_input_file(p, None))  # never a FIFO or a device named capture.json
+    except (OSError, ValueError, InputError):
         return None
     return data if isinstance(data, dict) else None

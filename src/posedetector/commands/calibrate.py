@@ -22,6 +22,8 @@ from posedetector.calibration import (
 from posedetector.calibration.report import DEFAULT_POSE_DISTANCE_MM, DEFAULT_POSE_MARKER_MM
 from posedetector.errors import InputError
 from posedetector.io.calibration_files import (
+    NPY_FILES,
+    NPY_MANIFEST,
     ROS,
     WRITE_FORMATS,
     safe_name,
@@ -29,6 +31,7 @@ from posedetector.io.calibration_files import (
     save_npy_pair,
     write_atomic,
 )
+from posedetector.io.files import check_output_file, special_kind
 
 DEFAULT_DIR = Path("calib_data")
 
@@ -163,17 +166,16 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _check_outputs(out: Path, npy: Path | None, report: Path | None) -> None:
-    """Fail before the long work when an output cannot be written there."""
+    """Fail before the long work when an output cannot be written there (a folder, a device, a FIFO)."""
     for what, path in (("--out", out), ("--report", report)):
-        if path is None:
-            continue
-        if path.is_dir():
-            raise InputError(f"{what} {path} is a folder: give a file name")
-        parent = next((q for q in path.parents if q.exists()), None)
-        if parent is not None and not parent.is_dir():
-            raise InputError(f"{what} {path}: {parent} is a file, not a folder")
-    if npy is not None and npy.exists() and not npy.is_dir():
-        raise InputError(f"--npy {npy} is a file: give a folder for the two .npy files")
+        if path is not None:
+            check_output_file(path, what, make_parents=True)
+    if npy is not None and npy.exists():
+        if not npy.is_dir():
+            kind = special_kind(npy) or "a file"
+            raise InputError(f"--npy {npy} is {kind}: give a folder for the two .npy files")
+        for name in (*NPY_FILES, NPY_MANIFEST):
+            check_output_file(npy / name, "--npy")
 
 
 def run(args: argparse.Namespace) -> int:

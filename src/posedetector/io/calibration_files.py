@@ -10,7 +10,10 @@ Read side (``load_calibration``), told apart by content, not extension (as OpenC
   ``cameraMatrix``, ``distCoeffs``, ``dist_coeffs``) as ``!!opencv-matrix`` nodes or plain lists; the
   image size from ``image_width``/``image_height`` or ``image_size``/``imageSize`` ([w, h]).
 - **The original system's npy pair** ``calibration_matrix.npy`` + ``distortion_coefficients.npy``, given
-  as their folder or either file.
+  as their folder or either file. :func:`save_npy_pair` adds ``calibration_pair.sha256`` (the two files'
+  SHA-256, as ``sha256sum`` writes it); where it exists the reader takes only the pair it names, so a
+  write cut short (a kill between the two renames) reads as the old pair or the new one, never a mix.
+  A folder without it (as the original system writes) reads as before.
 
 Image size: a :class:`CameraModel` has the size it was calibrated at. A size in the file wins over the
 ``image_size`` argument; a file without one (the npy pair, some OpenCV files) needs ``image_size``, else
@@ -27,6 +30,8 @@ Every problem raises :class:`CalibrationFileError` with one line naming the file
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import io
 import os
 import re
@@ -42,7 +47,13 @@ import numpy as np
 
 from posedetector.errors import CalibrationFileError
 from posedetector.geometry.camera_model import CameraModel
-from posedetector.io.files import replace_atomically
+from posedetector.io.files import (
+    MAX_INPUT_BYTES,
+    check_output_file,
+    read_input_file,
+    replace_atomically,
+    special_kind,
+)
 
 # Format names, stored in CameraModel.extra["source_format"] (and SavedFile.format).
 ROS_YAML = "ros-yaml"
@@ -60,12 +71,14 @@ WIDTH_KEY, HEIGHT_KEY = "image_width", "image_height"
 NAME_KEY, DIST_MODEL_KEY = "camera_name", "distortion_model"
 NPY_MATRIX_FILE = "calibration_matrix.npy"
 NPY_DIST_FILE = "distortion_coefficients.npy"
+NPY_FILES = (NPY_MATRIX_FILE, NPY_DIST_FILE)
+NPY_MANIFEST = "calibration_pair.sha256"
 
 # ROS distortion_model -> the number of coefficients it has.
 ROS_DIST_MODELS = {"plumb_bob": 5, "rational_polynomial": 8}
 ROS_FISHEYE_MODELS = ("equidistant",)
 
-MAX_FILE_BYTES = 16 * 1024 * 1024
+MAX_FILE_BYTES = MAX_INPUT_BYTES
 _NUMERIC = (cv2.FileNode_INT, cv2.FileNode_REAL)
 _NODE_KINDS = {
     cv2.FileNode_NONE: "nothing",
@@ -123,15 +136,15 @@ def _load(p: Path, where: str, image_size: Size | None) -> CameraModel:
 
 def _read_npy_pair(folder: Path, where: str, image_size: Size | None) -> CameraModel:
     """The original system's calibration_matrix.npy + distortion_coefficients.npy (no image size stored)."""
-    mpath, dpath = folder / NPY_MATRIX_FILE, folder / NPY_DIST_FILE
-    missing = [f.name for f in (mpath, dpath) if not f.is_file()]
+    pair = _pair_bytes(folder)
+    missing = [name for name, data in pair.items() if data is None]
     if missing:
         raise _Fail(
             f"no calibration here: missing {' and '.join(missing)} (expected the pair "
             f"{NPY_MATRIX_FILE} + {NPY_DIST_FILE}, or a ROS/OpenCV calibration file)"
         )
-    k = _load_npy(mpath)
-    d = _load_npy(dpath)
+    k = _load_npy(NPY_MATRIX_FILE, pair[NPY_MATRIX_FILE])
+    d = _load_npy(NPY_DIST_FILE, pair[NPY_DIST_FILE])
     if k.size != 9:
         raise _Fail(f"{NPY_MATRIX_FILE} must hold a 3x3 matrix, got shape {k.shape}")
     if d.ndim > 1 and min(d.shape) != 1:
@@ -144,21 +157,76 @@ def _read_npy_pair(folder: Path, where: str, image_size: Size | None) -> CameraM
     return _model(k, d, image_size, folder.name or "camera", where, {"source_format": NPY_PAIR})
 
 
-def _load_npy(path: Path) -> np.ndarray:
+def _staged_path(path: Path) -> Path:
+    """Where :func:`save_npy_pair` puts a new file of the pair before the manifest commits it."""
+    return path.with_name(f".{path.name}.new")
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _read_if_there(path: Path) -> bytes | None:
+    if not path.exists():
+        return None
+    return read_input_file(path, None, MAX_FILE_BYTES, error=CalibrationFileError)
+
+
+def _read_manifest(folder: Path) -> dict[str, str] | None:
+    """The SHA-256 per file of the pair, from ``calibration_pair.sha256``; None when there is none."""
+    data = _read_if_there(folder / NPY_MANIFEST)
+    if data is None:
+        return None
+    sums: dict[str, str] = {}
+    for line in data.decode("utf-8", "replace").splitlines():
+        m = re.fullmatch(r"([0-9a-f]{64}) [ *](\S+)", line.strip())
+        if m and m.group(2) in NPY_FILES:
+            sums[m.group(2)] = m.group(1)
+    if set(sums) != set(NPY_FILES):
+        raise _Fail(f"{NPY_MANIFEST} does not list the SHA-256 of {NPY_MATRIX_FILE} and {NPY_DIST_FILE}")
+    return sums
+
+
+def _pair_bytes(folder: Path) -> dict[str, bytes | None]:
+    """The pair's bytes (None: missing). With a manifest, each file is the one with the listed checksum:
+    the file itself, or its staged copy when a write was cut short after the manifest committed it."""
+    sums = _read_manifest(folder)
+    pair = {name: _read_if_there(folder / name) for name in NPY_FILES}
+    if sums is None:
+        return pair
+    stale = []
+    for name in NPY_FILES:
+        data = pair[name]
+        if data is not None and _sha256(data) == sums[name]:
+            continue
+        staged = _read_if_there(_staged_path(folder / name))
+        if staged is not None and _sha256(staged) == sums[name]:
+            pair[name] = staged
+        else:
+            stale.append(name)
+    if len(stale) == 1:
+        (other,) = set(NPY_FILES) - set(stale)
+        raise _Fail(
+            f"{stale[0]} is not the one written with {other} (its SHA-256 differs from {NPY_MANIFEST}): "
+            "one file of the pair was replaced on its own; calibrate again or restore it from its backup"
+        )
+    # Both differ: another program (the original system) wrote a whole new pair over ours.
+    return pair
+
+
+def _load_npy(name: str, data: bytes) -> np.ndarray:
     try:
-        arr = np.load(path, allow_pickle=False)
+        arr = np.load(io.BytesIO(data), allow_pickle=False)
     except (OSError, ValueError, EOFError) as e:
-        raise _Fail(f"{path.name} is not a valid .npy array ({_one_line(str(e))})") from e
+        raise _Fail(f"{name} is not a valid .npy array ({_one_line(str(e))})") from e
     if not isinstance(arr, np.ndarray) or not np.issubdtype(arr.dtype, np.number):
-        raise _Fail(f"{path.name} does not hold a numeric array")
+        raise _Fail(f"{name} does not hold a numeric array")
     return arr.astype(np.float64)
 
 
 def _read_filestorage(p: Path, where: str, image_size: Size | None) -> CameraModel:
     """ROS camera_info YAML or OpenCV FileStorage YAML/XML/JSON, parsed by cv2.FileStorage."""
-    if p.stat().st_size > MAX_FILE_BYTES:
-        raise _Fail(f"too large for a calibration file ({p.stat().st_size} bytes)")
-    raw = p.read_bytes()
+    raw = read_input_file(p, "calibration file", MAX_FILE_BYTES, error=CalibrationFileError)
     if raw.startswith(b"\x93NUMPY"):
         raise _Fail(f"is NumPy data: name the pair {NPY_MATRIX_FILE} + {NPY_DIST_FILE} or pass their folder")
     try:
@@ -433,21 +501,72 @@ def save_calibration(
 
 def save_npy_pair(model: CameraModel, folder: str | os.PathLike[str]) -> list[SavedFile]:
     """The original system's ``calibration_matrix.npy`` (3x3) + ``distortion_coefficients.npy`` (1xN)
-    in ``folder`` (created if needed), each written atomically with a dated backup of an old one."""
+    in ``folder`` (created if needed), with a dated backup of an old file that differs, and
+    ``calibration_pair.sha256``.
+
+    Written as a unit: the new files are staged beside the old ones, the manifest (one atomic write)
+    commits them, then each is renamed into place. :func:`load_calibration` reads the old pair until
+    the manifest is replaced and the new pair after, even when the process dies between the renames;
+    the next write finishes such an interrupted one first. Raises :class:`CalibrationFileError`.
+    """
     f = Path(folder).expanduser()
     if f.exists() and not f.is_dir():
         raise CalibrationFileError(
-            f"{f}: is a file; --npy needs a folder for {NPY_MATRIX_FILE} + {NPY_DIST_FILE}"
+            f"{f}: is {special_kind(f) or 'a file'}; "
+            f"--npy needs a folder for {NPY_MATRIX_FILE} + {NPY_DIST_FILE}"
         )
-    out = []
-    for name, arr in (
-        (NPY_MATRIX_FILE, model.camera_matrix),
-        (NPY_DIST_FILE, model.dist_coeffs.reshape(1, -1)),
-    ):
+    new: dict[str, bytes] = {}
+    arrays = {NPY_MATRIX_FILE: model.camera_matrix, NPY_DIST_FILE: model.dist_coeffs.reshape(1, -1)}
+    for name, arr in arrays.items():
         buf = io.BytesIO()
         np.save(buf, np.asarray(arr, np.float64), allow_pickle=False)
-        out.append(SavedFile(f / name, write_atomic(f / name, buf.getvalue()), NPY_PAIR))
-    return out
+        new[name] = buf.getvalue()
+    try:
+        f.mkdir(parents=True, exist_ok=True)
+        for name in (*NPY_FILES, NPY_MANIFEST):
+            check_output_file(f / name, "--npy", error=CalibrationFileError)
+        _finish_interrupted_pair(f)
+        old = {name: _read_if_there(f / name) for name in NPY_FILES}
+        changed = [name for name in NPY_FILES if old[name] != new[name]]
+        backups: dict[str, Path | None] = dict.fromkeys(NPY_FILES)
+        for name in changed:
+            mode = (f / name).stat().st_mode & 0o777 if old[name] is not None else 0o644
+            replace_atomically(_staged_path(f / name), new[name], create_mode=0o600, chmod=mode)
+            if old[name] is not None:  # before the commit: once it is made, the old file may go any time
+                backups[name] = _link_backup(f / name, backup_path(f / name))
+        manifest = "".join(f"{_sha256(new[name])}  {name}\n" for name in NPY_FILES).encode()
+        replace_atomically(f / NPY_MANIFEST, manifest, create_mode=0o644)  # the commit
+        for name in changed:
+            os.replace(_staged_path(f / name), f / name)
+    except OSError as e:
+        raise CalibrationFileError(f"cannot write {f}: {e.strerror or e}") from None
+    return [SavedFile(f / name, backups[name], NPY_PAIR) for name in NPY_FILES]
+
+
+def _finish_interrupted_pair(folder: Path) -> None:
+    """Rename into place a staged file the manifest already names (a write cut short after its commit),
+    and remove staged or temporary files of a write cut short before it."""
+    sums = _read_manifest(folder)
+    for name in NPY_FILES:
+        staged = _staged_path(folder / name)
+        if staged.exists():
+            data = _read_if_there(staged)
+            if sums is not None and data is not None and _sha256(data) == sums[name]:
+                os.replace(staged, folder / name)
+            else:
+                staged.unlink()
+        for tmp in folder.glob(f".{name}*.tmp"):  # replace_atomically's, left by a kill
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+
+
+def _link_backup(path: Path, backup: Path) -> Path:
+    """``backup`` as a hard link to ``path`` (a copy where the filesystem has no hard links)."""
+    try:
+        os.link(path, backup)
+    except OSError:  # filesystems without hard links
+        shutil.copy2(path, backup)
+    return backup
 
 
 def backup_path(path: Path) -> Path:
@@ -465,27 +584,26 @@ def backup_path(path: Path) -> Path:
 def write_atomic(path: str | os.PathLike[str], data: bytes, keep_backup: bool = True) -> Path | None:
     """Write ``data`` to ``path`` through a temporary file and ``os.replace``, so ``path`` always holds
     either the old or the new content. With ``keep_backup`` an existing, different file is first linked
-    (or copied) to :func:`backup_path`; returns that backup's path, else None."""
+    (or copied) to :func:`backup_path`; returns that backup's path, else None. ``path`` must be a
+    regular file or a new one (see :func:`~posedetector.io.files.check_output_file`): a device, FIFO
+    or folder raises :class:`CalibrationFileError` before anything is read or written."""
     p = Path(path)
+    check_output_file(p, None, make_parents=True, error=CalibrationFileError)
     try:
-        if p.is_dir():
-            raise CalibrationFileError(f"{p}: is a folder, expected a file name")
         p.parent.mkdir(parents=True, exist_ok=True)
         backup = None
         mode = 0o644  # mkstemp makes 0600; calibrations are meant to be read by other tools and users
         if p.exists():
-            if p.read_bytes() == data:
+            st = p.stat()
+            if st.st_size == len(data) and _read_if_there(p) == data:
                 return None
-            mode = p.stat().st_mode & 0o777
+            mode = st.st_mode & 0o777
             if keep_backup:
                 backup = backup_path(p)
 
         def link_backup() -> None:
             if backup is not None:
-                try:
-                    os.link(p, backup)
-                except OSError:  # filesystems without hard links
-                    shutil.copy2(p, backup)
+                _link_backup(p, backup)
 
         replace_atomically(p, data, create_mode=0o600, chmod=mode, before_replace=link_backup)
         return backup

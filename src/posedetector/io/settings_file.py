@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from posedetector.errors import InputError, PoseDetectorError
-from posedetector.io.files import replace_atomically
+from posedetector.io.files import check_output_file, read_input_file, replace_atomically
 from posedetector.io.settings import CameraSettings, TagSettings
 from posedetector.markers import dictionaries
 from posedetector.tags import FORMATS, PAPER_MM
@@ -346,9 +346,10 @@ def load_settings(path: str | os.PathLike[str]) -> LoadedSettings:
     if not path.exists():
         return LoadedSettings(Settings(), path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as e:
-        reason = e.strerror if isinstance(e, OSError) else "not UTF-8 text"
+        text = read_input_file(path, None).decode("utf-8")
+    except (InputError, UnicodeDecodeError) as e:
+        # a device, a FIFO or a huge file is refused unread: never read without end, never moved aside
+        reason = e.message.rpartition(": ")[2] if isinstance(e, InputError) else "not UTF-8 text"
         return LoadedSettings(
             Settings(),
             path,
@@ -391,8 +392,11 @@ def save_settings(settings: Settings, path: str | os.PathLike[str]) -> Path:
     path = Path(path)
     data = (json.dumps(settings_to_json(settings), indent=2, sort_keys=False) + "\n").encode("utf-8")
     try:
+        check_output_file(path, None, make_parents=True)
         path.parent.mkdir(parents=True, exist_ok=True)
         return replace_atomically(path, data, create_mode=0o644)
+    except InputError as e:  # a folder, a device, a FIFO there
+        raise SettingsError(f"cannot save the settings to {path}: {e.message.rpartition(': ')[2]}") from None
     except OSError as e:
         raise SettingsError(f"cannot save the settings to {path}: {e.strerror or e}") from None
 

@@ -29,6 +29,7 @@ import numpy as np
 from posedetector.errors import InputError
 from posedetector.geometry.camera_model import CameraModel
 from posedetector.geometry.transforms import euler_zyx_deg, rvec_to_matrix
+from posedetector.io.files import read_input_file
 from posedetector.markers import dictionaries
 from posedetector.markers.boards import marker_object_points
 from posedetector.markers.detector import Detection
@@ -122,11 +123,12 @@ def solve_object(obj: RigidObject, detections: list[Detection], camera: CameraMo
 def load_object(path: str | Path) -> RigidObject:
     """Read an object definition (see the module docstring); errors name the file and the problem."""
     p = Path(path)
+    if not p.exists():
+        raise InputError(f"object file {p} not found")
+    raw = read_input_file(p, "--object")  # a device or a FIFO is refused unread
     try:
-        spec = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(f"object file {p} not found") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        spec = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
         raise InputError(f"object file {p}: not valid JSON ({e})") from None
     if not isinstance(spec, dict):
         raise InputError(f"object file {p}: expected a JSON object {{...}}, got {type(spec).__name__}")
