@@ -35,7 +35,7 @@ from posedetector.errors import InputError, PoseDetectorError
 from posedetector.io.files import check_output_file, read_input_file, replace_atomically
 from posedetector.io.settings import CameraSettings, TagSettings
 from posedetector.markers import dictionaries
-from posedetector.tags import FORMATS, PAPER_MM
+from posedetector.tags import FORMATS, MAX_SIZE_PX, PAPER_MM
 
 SETTINGS_ENV = "POSEDETECTOR_SETTINGS"
 SCHEMA_VERSION = 1
@@ -61,8 +61,8 @@ class GenerateSettings:
     def __post_init__(self) -> None:
         if not self.ids.strip():
             raise InputError("ids must not be empty (e.g. 0-3)")
-        if not 8 <= self.size_px <= 10_000:
-            raise InputError(f"size_px {self.size_px} is out of range (8..10000 px)")
+        if not 8 <= self.size_px <= MAX_SIZE_PX:
+            raise InputError(f"size_px {self.size_px} is out of range (8..{MAX_SIZE_PX} px)")
         bad = sorted(set(self.formats) - set(FORMATS))
         if bad or not self.formats:
             raise InputError(
