@@ -14,11 +14,19 @@ board at a time (the session's lock), and once a stop was asked for, no motion c
 itself (the exit action: home at the home rate, relax or hold) is sent under the lock: at once when no
 exchange is under way, else by the thread of that exchange as soon as it ends (within ``STOP_WAIT_S`` for
 :meth:`~FollowSession.stop`, else by that thread). :func:`sigint_stops` makes Ctrl+C such a request.
+
+The numbers. Every number of a run that reaches the controller or the board (gains, rates, latencies,
+the target, the baud rate, the marker to follow, the frame rate, the markers' sides) is checked against
+:data:`FOLLOW_SETTINGS`, the one table of their allowed ranges, before anything is opened:
+:class:`FollowConfig` refuses to be built otherwise (so the CLI and the Follow screen get the same
+checks), :func:`controller_config` applies the same table before the controller's own checks, and
+:meth:`FollowSession.open` checks the markers against the dictionary the camera's scene uses.
 """
 
 from __future__ import annotations
 
 import math
+import operator
 import signal
 import sys
 import threading
@@ -28,10 +36,11 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, TextIO
 
-from posedetector.errors import PoseDetectorError
+from posedetector.errors import InputError, PoseDetectorError
 from posedetector.geometry.camera_model import CameraModel
 from posedetector.io.settings import CameraSettings, TagSettings
 from posedetector.io.settings_file import PanTiltSettings
+from posedetector.markers import dictionaries
 from posedetector.markers.detector import Refinement
 from posedetector.pantilt import PROTOCOLS, make_driver
 from posedetector.pantilt.axes import AxisCalibration, default_pan, default_tilt
@@ -63,6 +72,131 @@ def protocol_of(url: str) -> str | None:
         kind = url[len("sim://") :].split("?", 1)[0]
         return kind or None
     return None
+
+
+@dataclass(frozen=True)
+class Setting:
+    """A number a follow run takes from its caller, the range it must be in, and how to name it.
+
+    ``path`` is where it sits in a :class:`FollowConfig` (``controller.home_rate_dps``); ``flag`` the
+    command line's flag for it. ``lo``/``hi`` bound the value as the flag gives it, in ``unit``: the
+    config's value times ``scale`` (``--servo-lag-ms`` is ms, ``servo_lag_s`` s); ``hi`` may be inf.
+    ``lo_open``: ``lo`` itself is refused. ``whole``: an integer.
+    """
+
+    path: str
+    label: str
+    flag: str
+    lo: float
+    hi: float
+    unit: str = ""
+    scale: float = 1.0
+    lo_open: bool = False
+    whole: bool = False
+
+    @property
+    def name(self) -> str:
+        """How a message names it for the CLI and the app alike: ``home rate (--home-rate)``."""
+        return f"{self.label} ({self.flag})"
+
+    @property
+    def allowed(self) -> str:
+        """The allowed range in words: ``in 1..1000 deg/s``, ``in (0, 1]``, ``a whole number >= 0``."""
+        unit = f" {self.unit}" if self.unit else ""
+        kind = "a whole number " if self.whole else ""
+        lo, hi = f"{self.lo:.15g}", f"{self.hi:.15g}"
+        if math.isinf(self.hi):
+            return f"{kind}{'>' if self.lo_open else '>='} {lo}{unit}"
+        if self.lo_open:
+            return f"{kind}in ({lo}, {hi}]{unit}"
+        return f"{kind}in {lo}..{hi}{unit}"
+
+    def check(self, value: float | None, name: str | None = None) -> None:
+        """Refuse ``value`` (the config's, in its units; None: not given) unless finite and in range.
+
+        Raises :class:`~posedetector.errors.InputError` naming it (``name``, default :attr:`name`),
+        the range and the value as the flag gives it.
+        """
+        if value is None:
+            return
+        if self.whole:
+            ok = isinstance(value, int) and not isinstance(value, bool)
+            shown = f"{value}"
+            if ok:
+                ok = self.lo <= value <= self.hi and (value > self.lo or not self.lo_open)
+        else:
+            ok = isinstance(value, int | float) and not isinstance(value, bool)
+            shown = f"{value!r}"
+            if ok:
+                v = float(value) * self.scale
+                shown = f"{v:.15g}"
+                ok = math.isfinite(v) and self.lo <= v <= self.hi and (v > self.lo or not self.lo_open)
+        if not ok:
+            raise InputError(f"{name or self.name} must be {self.allowed}, got {shown}")
+
+
+FOLLOW_SETTINGS: dict[str, Setting] = {
+    s.path: s
+    for s in (
+        # The controller: (0, 1] is what "a fraction of the error per frame" means; rates from 1 deg/s
+        # (far slower rounds to the line board's 0: no limit at all) to well above any hobby servo.
+        Setting("controller.gain", "gain", "--gain", 0.0, 1.0, lo_open=True),
+        Setting("controller.rate_dps", "rate limit", "--rate", 1.0, 1000.0, "deg/s"),
+        Setting("controller.accel_dps2", "acceleration limit", "--accel", 1.0, 5000.0, "deg/s²"),
+        Setting("controller.home_rate_dps", "home rate", "--home-rate", 1.0, 1000.0, "deg/s"),
+        Setting("controller.servo_lag_s", "servo lag", "--servo-lag-ms", 0.0, 2000.0, "ms", scale=1000.0),
+        Setting("controller.target_x_mm", "target X", "--target-x", -10_000.0, 10_000.0, "mm"),
+        Setting("controller.target_y_mm", "target Y", "--target-y", -10_000.0, 10_000.0, "mm"),
+        Setting("controller.target_z_mm", "target Z", "--target-z", 0.0, 10_000.0, "mm", lo_open=True),
+        # The run.
+        Setting("baud", "baud rate", "--baud", 300, 4_000_000, whole=True),
+        Setting("follow_id", "follow id", "--follow-id", 0, math.inf, whole=True),
+        Setting("banner_timeout_s", "banner timeout", "--banner-timeout", 0.0, 60.0, "s", lo_open=True),
+        Setting(
+            "sim_latency_frames", "simulated latency", "--sim-latency-frames", 0, 30, "frames", whole=True
+        ),
+        Setting(
+            "capture_latency_s", "capture latency", "--capture-latency-ms", 0.0, 2000.0, "ms", scale=1000.0
+        ),
+        Setting("camera.fps", "frame rate", "--fps", 1.0, 1000.0, "frames/s"),
+        # The markers' sides scale every position the controller is given.
+        Setting("marker_mm", "marker side", "--marker-mm", 0.1, 100_000.0, "mm"),
+    )
+}
+"""The allowed range of every number of a follow run, by its place in :class:`FollowConfig` (the
+markers' sides, ``marker_mm``, are the pose setup's)."""
+
+
+def check_settings(values: dict[str, float | None]) -> None:
+    """Check each value (by its :data:`FOLLOW_SETTINGS` path) against its range; raises InputError."""
+    for path, value in values.items():
+        FOLLOW_SETTINGS[path].check(value)
+
+
+def controller_config(**fields: Any) -> ControllerConfig:
+    """``ControllerConfig(**fields)``, its fields checked against :data:`FOLLOW_SETTINGS` first.
+
+    So a bad number is named as the caller knows it; raises InputError (then the controller's own
+    :class:`~posedetector.pantilt.errors.PanTiltConfigError` for the fields the table does not cover).
+    """
+    check_settings({f"controller.{k}": v for k, v in fields.items() if f"controller.{k}" in FOLLOW_SETTINGS})
+    return ControllerConfig(**fields)
+
+
+def check_markers(tags: TagSettings, follow_id: int | None) -> None:
+    """The markers' sides against :data:`FOLLOW_SETTINGS`, the followed id against the dictionary.
+
+    Raises :class:`~posedetector.errors.InputError`.
+    """
+    side = FOLLOW_SETTINGS["marker_mm"]
+    side.check(tags.marker_mm)
+    for marker_id, mm in tags.marker_sizes_mm.items():
+        side.check(mm, f"marker side of id {marker_id} (--marker-size)")
+    if follow_id is not None:
+        d = dictionaries.info(tags.dictionary)
+        if not 0 <= follow_id < d.num_ids:
+            setting = FOLLOW_SETTINGS["follow_id"]
+            raise InputError(f"{setting.name} {follow_id} is not in {d.name}: valid ids are {d.id_range}")
 
 
 class Halted(Exception):
@@ -134,6 +268,11 @@ class FollowConfig:
     pace_simulated: bool = False
     """Simulated time still shown at the frame rate (to be watched)."""
     exit_action: ExitAction = "home"
+
+    def __post_init__(self) -> None:
+        """Raises :class:`~posedetector.errors.InputError` for a number outside :data:`FOLLOW_SETTINGS`."""
+        get = {path: operator.attrgetter(path) for path in FOLLOW_SETTINGS if path != "marker_mm"}
+        check_settings({path: getter(self) for path, getter in get.items()})
 
 
 class FollowSession:
@@ -213,6 +352,7 @@ class FollowSession:
             self.source.open()
             info = self.source.info
             self.camera_model, tags, self.detail = self._pose_setup(self.source, info)
+            check_markers(tags, c.follow_id)
             self.loop = FollowLoop(
                 self.source,
                 PosePipeline(self.camera_model, tags, c.refine),
@@ -406,7 +546,8 @@ def read_follow_form(
     """The form's target texts (mm), port and protocol choice as pan-tilt settings and the protocol.
 
     A ``sim://`` port implies its protocol; the saved baud rate stays for the same protocol. Raises
-    :class:`~posedetector.errors.PoseDetectorError` saying which field is wrong.
+    :class:`~posedetector.errors.PoseDetectorError` saying which field is wrong (the targets' ranges are
+    :data:`FOLLOW_SETTINGS`').
     """
     values = []
     for axis, text in zip("XYZ", targets, strict=True):
@@ -414,11 +555,8 @@ def read_follow_form(
             v = float(text.strip())
         except ValueError:
             raise PoseDetectorError(f"Target {axis}: give a number of mm (e.g. 0)") from None
-        if not math.isfinite(v):
-            raise PoseDetectorError(f"Target {axis}: give a number of mm")
+        FOLLOW_SETTINGS[f"controller.target_{axis.lower()}_mm"].check(v, f"Target {axis}")
         values.append(v)
-    if values[2] <= 0:
-        raise PoseDetectorError("Target Z: the distance must be positive (mm in front of the camera)")
     if not port:
         raise PoseDetectorError("Port: type the board's port (e.g. /dev/ttyUSB0) or choose one")
     protocol = protocol_of(port) or protocol
@@ -438,7 +576,7 @@ def screen_config(pantilt: PanTiltSettings, protocol: str, camera: CameraSetting
         camera,
         synthetic_seed=seed,
         baud=pantilt.baud,
-        controller=ControllerConfig(target_x_mm=x, target_y_mm=y, target_z_mm=z),
+        controller=controller_config(target_x_mm=x, target_y_mm=y, target_z_mm=z),
         pace_simulated=True,
     )
 

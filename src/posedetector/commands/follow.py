@@ -10,6 +10,7 @@ from posedetector.app.follow_session import (
     FollowConfig,
     FollowConsole,
     FollowSession,
+    controller_config,
     protocol_of,
     sigint_stops,
 )
@@ -26,7 +27,6 @@ from posedetector.io.settings import TagSettings
 from posedetector.markers.detector import REFINEMENTS
 from posedetector.pantilt import PROTOCOLS
 from posedetector.pantilt.axes import AxisCalibration
-from posedetector.pantilt.controller import ControllerConfig
 from posedetector.pantilt.errors import PanTiltConfigError, PanTiltError
 from posedetector.sources import FrameSource, make_source
 from posedetector.sources.base import SourceInfo
@@ -143,9 +143,8 @@ def run(args: argparse.Namespace) -> int:
     protocol = args.protocol or protocol_of(url)
     if protocol is None:
         raise PanTiltConfigError(f"give --protocol maestro or --protocol line for {url}")
-    if args.sim_latency_frames < 0:
-        raise InputError("--sim-latency-frames must be >= 0")
-    controller = ControllerConfig(
+    # Every number is checked (finite, in range) by the app layer: controller_config, FollowConfig.
+    controller = controller_config(
         gain=args.gain,
         rate_dps=args.rate,
         accel_dps2=args.accel,
@@ -156,8 +155,6 @@ def run(args: argparse.Namespace) -> int:
         target_z_mm=args.target_z,
     )
     pan, tilt = _axis(args, "pan"), _axis(args, "tilt")
-    if protocol == "line" and args.banner_timeout <= 0:
-        raise InputError("--banner-timeout must be positive")
     camera = camera_settings(args, realtime_default=args.jsonl is None)  # validates the mode flags
     config = FollowConfig(
         url,

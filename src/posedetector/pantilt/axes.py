@@ -17,6 +17,9 @@ from posedetector.pantilt.errors import PanTiltConfigError
 
 PULSE_SANE_US = (400.0, 2700.0)
 """No hobby servo takes pulses outside this; calibrations beyond it are typos."""
+PULSE_STEP_MAX_US = 1.0
+"""The coarsest pulse step of any protocol (the line protocol's whole µs): the soft limits must span at
+least this much pulse, so a step always lies within them."""
 
 
 @dataclass(frozen=True)
@@ -53,6 +56,12 @@ class AxisCalibration:
                 f"{where}: home {self.home_deg:g} deg is outside the soft limits "
                 f"{self.min_deg:g}..{self.max_deg:g} deg"
             )
+        lo_us, hi_us = self.pulse_range_us
+        if hi_us - lo_us < PULSE_STEP_MAX_US:
+            raise PanTiltConfigError(
+                f"{where}: the soft limits {self.min_deg:g}..{self.max_deg:g} deg allow only "
+                f"{lo_us:.2f}..{hi_us:.2f} µs, less than one {PULSE_STEP_MAX_US:g} µs pulse step"
+            )
 
     def clamp_deg(self, deg: float) -> float:
         """The angle inside the soft limits (deg); NaN is refused rather than guessed."""
@@ -73,7 +82,11 @@ class AxisCalibration:
         return min(a, b), max(a, b)
 
     def deg_to_us(self, deg: float, quantum_us: float = 0.0) -> float:
-        """Pulse in µs for an angle (deg), clamped to the soft limits; rounded to ``quantum_us`` inwards."""
+        """Pulse in µs for an angle (deg), clamped to the soft limits; rounded to ``quantum_us`` inwards.
+
+        For any float but NaN (±inf included) the pulse is finite and within :attr:`pulse_range_us`
+        (``quantum_us`` up to :data:`PULSE_STEP_MAX_US`); NaN raises ValueError.
+        """
         us = self._raw_us(self.clamp_deg(deg))
         lo, hi = self.pulse_range_us
         if quantum_us > 0:

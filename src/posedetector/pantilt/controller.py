@@ -24,7 +24,7 @@ from __future__ import annotations
 import enum
 import math
 from collections import deque
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
@@ -72,6 +72,17 @@ class ControllerConfig:
     """Desired depth; a pan-tilt cannot reach it, so it is only reported as the distance error."""
 
     def __post_init__(self) -> None:
+        # NaN passes every "<= 0" check and inf every "> 0" one: refuse both first, by name.
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise PanTiltConfigError(f"controller {f.name} {value:g} must be a finite number")
+        if self.servo_lag_s < 0 or self.board_rate_dps < 0 or self.board_accel_dps2 < 0:
+            raise PanTiltConfigError(
+                "the servo lag and the board's rate and acceleration limits must be >= 0"
+            )
+        if self.target_z_mm is not None and self.target_z_mm <= 0:
+            raise PanTiltConfigError(f"controller target_z_mm {self.target_z_mm:g} must be positive")
         if not 0 < self.gain <= 1:
             raise PanTiltConfigError(f"controller gain {self.gain:g} must be in (0, 1]")
         if self.rate_dps <= 0 or self.accel_dps2 <= 0 or self.home_rate_dps <= 0:
@@ -184,8 +195,15 @@ class FollowController:
 
     # -- the per-frame update ----------------------------------------------------------------
     def update(self, t_now: float, obs: Observation | None) -> ControlOutput:
-        """One control step at ``t_now`` (s) with this frame's observation of the marker, if any."""
+        """One control step at ``t_now`` (s) with this frame's observation of the marker, if any.
+
+        An observation with a non-finite position or time (a degenerate pose solve) counts as no marker:
+        NaN would pass every limit below and turn into full-rate motion.
+        """
         c = self.config
+        seen = None if obs is None else np.asarray(obs.p_cam_mm, dtype=np.float64)
+        if obs is not None and not (math.isfinite(obs.t_exposure_s) and np.all(np.isfinite(seen))):
+            obs = None
         dt = t_now - self._t
         self._advance_model(t_now)
         err = dist = aim = None
