@@ -149,16 +149,34 @@ def test_permission_denied_without_traceback(tmp_path: Path) -> None:
     ]
 
 
-def test_ctrl_c_stops_cleanly_and_homes_slowly() -> None:
+def follow_until(signum: int) -> tuple[SimMaestro, subprocess.Popen, str]:
+    """Run the CLI on a pty Maestro, send it ``signum`` once it follows; (board, process, stderr)."""
     dev = SimMaestro()
     with PtySimulator(dev) as sim:
         p = _cli("follow", "--pantilt", sim.port, "--protocol", "maestro", "--jsonl", "-", "--realtime")
         assert p.stdout is not None
         for _ in range(20):  # the loop is running and has turned the camera
             json.loads(p.stdout.readline())
-        p.send_signal(signal.SIGINT)
+        p.send_signal(signum)
         out, err = p.communicate(timeout=30)
         time.sleep(0.05)
+    return dev, p, err
+
+
+def test_ctrl_c_stops_cleanly_and_homes_slowly() -> None:
+    dev, p, err = follow_until(signal.SIGINT)
+    assert p.returncode == 0, err
+    assert "Traceback" not in err and err.strip().endswith("stopped; servos homing")
+    pan, tilt = dev.channels[0], dev.channels[1]
+    assert pan.target == tilt.target == 6000  # 1500 µs: home
+    assert pan.speed == tilt.speed == mp.speed_units(20.0 * 500 / 90)  # at the home rate
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP], ids=["SIGTERM", "SIGHUP"])
+def test_sigterm_and_sighup_stop_as_ctrl_c_does(signum: int) -> None:
+    # A service manager's stop, `timeout`, a closed terminal: before, the CLI died at once and the
+    # servos kept their last target.
+    dev, p, err = follow_until(signum)
     assert p.returncode == 0, err
     assert "Traceback" not in err and err.strip().endswith("stopped; servos homing")
     pan, tilt = dev.channels[0], dev.channels[1]

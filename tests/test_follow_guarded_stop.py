@@ -11,6 +11,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from posedetector.pantilt import maestro as mp
 from posedetector.pantilt.sim.device import SimMaestro
 from posedetector.pantilt.sim.pty import PtySimulator
@@ -36,12 +38,14 @@ BYPASS = (
 
 
 class InterruptingMaestro(SimMaestro):
-    """A Maestro that sends SIGINT to ``pid`` when asked for the pan position the ``nth`` time, and
-    answers only once the signal had time to arrive; ``stop_at`` is the byte of ``rx`` it had reached."""
+    """A Maestro that sends ``signum`` (SIGINT) to ``pid`` when asked for the pan position the ``nth``
+    time, and answers only once the signal had time to arrive; ``stop_at`` is the byte of ``rx`` it had
+    reached."""
 
-    def __init__(self, nth: int) -> None:
+    def __init__(self, nth: int, signum: int = signal.SIGINT) -> None:
         super().__init__()
         self.nth = nth
+        self.signum = signum
         self.pid: int | None = None
         self.pan_reads = 0
         self.stop_at: int | None = None
@@ -56,7 +60,7 @@ class InterruptingMaestro(SimMaestro):
             self.pan_reads += 1
             if self.pan_reads == self.nth:
                 self.stop_at = self._bytes_seen
-                os.kill(self.pid, signal.SIGINT)
+                os.kill(self.pid, self.signum)
                 time.sleep(0.05)
         return super()._execute(cmd, args)
 
@@ -73,10 +77,12 @@ def motion_bytes(data: bytes) -> bytes:
     return out
 
 
-def follow_interrupted(*prefix: str, nth: int = 12) -> tuple[InterruptingMaestro, bytes, str, int]:
-    """Run the CLI on a pty Maestro until the board interrupts it; (board, motion after the stop request,
-    stderr, exit code)."""
-    dev = InterruptingMaestro(nth)
+def follow_interrupted(
+    *prefix: str, nth: int = 12, signum: int = signal.SIGINT
+) -> tuple[InterruptingMaestro, bytes, str, int]:
+    """Run the CLI on a pty Maestro until the board interrupts it (with ``signum``); (board, motion after
+    the stop request, stderr, exit code)."""
+    dev = InterruptingMaestro(nth, signum)
     env = dict(os.environ, PYTHONPATH=str(REPO / "src"))
     with PtySimulator(dev) as sim:
         args = ["follow", "--pantilt", sim.port, "--protocol", "maestro", "--jsonl", "-", "--realtime"]
@@ -116,3 +122,12 @@ def test_the_same_run_without_the_guard_moves_after_the_stop() -> None:
     assert code == 0, err
     assert after.startswith(HOME_BYTES) and after != HOME_BYTES, after.hex(" ")
     assert [ch.target for ch in dev.channels[:2]] != [HOME_QUARTER_US] * 2
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP], ids=["SIGTERM", "SIGHUP"])
+def test_sigterm_and_sighup_mid_exchange_stop_as_ctrl_c_does(signum: int) -> None:
+    dev, after, err, code = follow_interrupted(signum=signum)
+    assert code == 0, err
+    assert "Traceback" not in err and err.strip().endswith("stopped; servos homing")
+    assert bytes(dev.rx[dev.stop_at :]) == mp.get_position(1) + HOME_BYTES, dev.rx[dev.stop_at :].hex(" ")
+    assert [ch.target for ch in dev.channels[:2]] == [HOME_QUARTER_US] * 2

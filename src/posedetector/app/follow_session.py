@@ -13,7 +13,8 @@ The guarded stop. The loop reaches the servos only through :class:`GuardedPanTil
 board at a time (the session's lock), and once a stop was asked for, no motion command passes it. The stop
 itself (the exit action: home at the home rate, relax or hold) is sent under the lock: at once when no
 exchange is under way, else by the thread of that exchange as soon as it ends (within ``STOP_WAIT_S`` for
-:meth:`~FollowSession.stop`, else by that thread). :func:`sigint_stops` makes Ctrl+C such a request.
+:meth:`~FollowSession.stop`, else by that thread). :func:`signals_stop` makes Ctrl+C, SIGTERM and SIGHUP
+such a request.
 
 The numbers. Every number of a run that reaches the controller or the board (gains, rates, latencies,
 the target, the baud rate, the marker to follow, the frame rate, the markers' sides) is checked against
@@ -487,12 +488,20 @@ class FollowSession:
                 source.close()
 
 
+STOP_SIGNALS = tuple(
+    getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name)
+)
+"""The signals that stop a follow run as Ctrl+C does: Ctrl+C itself, a service manager's or ``kill``'s
+SIGTERM, and the SIGHUP of a closed terminal or a dropped SSH session."""
+
+
 @contextmanager
-def sigint_stops(session: FollowSession) -> Iterator[None]:
-    """While inside (main thread), Ctrl+C asks ``session`` to stop (:meth:`FollowSession.request_stop`).
+def signals_stop(session: FollowSession) -> Iterator[None]:
+    """While inside (main thread), each of :data:`STOP_SIGNALS` asks ``session`` to stop
+    (:meth:`FollowSession.request_stop`), SIGTERM and SIGHUP exactly as Ctrl+C.
 
     During an exchange with the board that exchange ends first; the stop follows it and the loop's next
-    motion command ends the run (:class:`Halted`). Anywhere else Ctrl+C also raises
+    motion command ends the run (:class:`Halted`). Anywhere else the signal also raises
     :class:`KeyboardInterrupt`, so a wait (the banner, the camera, the frame rate) ends at once.
     """
     if threading.current_thread() is not threading.main_thread():
@@ -504,11 +513,12 @@ def sigint_stops(session: FollowSession) -> Iterator[None]:
         if not session.exchanging:
             raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGINT, handler)
+    previous = {signum: signal.signal(signum, handler) for signum in STOP_SIGNALS}
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for signum, before in previous.items():
+            signal.signal(signum, signal.SIG_DFL if before is None else before)
 
 
 # -- the Follow screen's form ----------------------------------------------------------------------

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 
 from posedetector.app import resolve
@@ -12,7 +13,7 @@ from posedetector.app.follow_session import (
     FollowSession,
     controller_config,
     protocol_of,
-    sigint_stops,
+    signals_stop,
 )
 from posedetector.app.sinks import JsonlSink
 from posedetector.commands.common import (
@@ -182,7 +183,7 @@ def run(args: argparse.Namespace) -> int:
 
     session = FollowSession(config, make_source, pose_setup)
     interrupted = False
-    with sigint_stops(session):
+    with signals_stop(session):  # Ctrl+C, SIGTERM and SIGHUP alike
         try:
             info = session.open()
             sink = JsonlSink(args.jsonl) if args.jsonl else FollowConsole(title=info.description)
@@ -210,5 +211,7 @@ def run(args: argparse.Namespace) -> int:
         finally:
             session.close()
     if interrupted:
-        print(f"\nposedetector: stopped; {done}", file=sys.stderr)
+        # Ctrl+C, SIGTERM and SIGHUP alike: exit 0, a stop asked for; after SIGHUP the terminal may be gone.
+        with contextlib.suppress(OSError):
+            print(f"\nposedetector: stopped; {done}", file=sys.stderr)
     return 0
