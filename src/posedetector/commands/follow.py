@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 
 from posedetector.app import resolve
@@ -10,8 +11,9 @@ from posedetector.app.follow_session import (
     FollowConfig,
     FollowConsole,
     FollowSession,
+    controller_config,
     protocol_of,
-    sigint_stops,
+    signals_stop,
 )
 from posedetector.app.sinks import JsonlSink
 from posedetector.commands.common import (
@@ -26,7 +28,6 @@ from posedetector.io.settings import TagSettings
 from posedetector.markers.detector import REFINEMENTS
 from posedetector.pantilt import PROTOCOLS
 from posedetector.pantilt.axes import AxisCalibration
-from posedetector.pantilt.controller import ControllerConfig
 from posedetector.pantilt.errors import PanTiltConfigError, PanTiltError
 from posedetector.sources import FrameSource, make_source
 from posedetector.sources.base import SourceInfo
@@ -143,9 +144,8 @@ def run(args: argparse.Namespace) -> int:
     protocol = args.protocol or protocol_of(url)
     if protocol is None:
         raise PanTiltConfigError(f"give --protocol maestro or --protocol line for {url}")
-    if args.sim_latency_frames < 0:
-        raise InputError("--sim-latency-frames must be >= 0")
-    controller = ControllerConfig(
+    # Every number is checked (finite, in range) by the app layer: controller_config, FollowConfig.
+    controller = controller_config(
         gain=args.gain,
         rate_dps=args.rate,
         accel_dps2=args.accel,
@@ -156,8 +156,6 @@ def run(args: argparse.Namespace) -> int:
         target_z_mm=args.target_z,
     )
     pan, tilt = _axis(args, "pan"), _axis(args, "tilt")
-    if protocol == "line" and args.banner_timeout <= 0:
-        raise InputError("--banner-timeout must be positive")
     camera = camera_settings(args, realtime_default=args.jsonl is None)  # validates the mode flags
     config = FollowConfig(
         url,
@@ -185,7 +183,7 @@ def run(args: argparse.Namespace) -> int:
 
     session = FollowSession(config, make_source, pose_setup)
     interrupted = False
-    with sigint_stops(session):
+    with signals_stop(session):  # Ctrl+C, SIGTERM and SIGHUP alike
         try:
             info = session.open()
             sink = JsonlSink(args.jsonl) if args.jsonl else FollowConsole(title=info.description)
@@ -213,5 +211,7 @@ def run(args: argparse.Namespace) -> int:
         finally:
             session.close()
     if interrupted:
-        print(f"\nposedetector: stopped; {done}", file=sys.stderr)
+        # Ctrl+C, SIGTERM and SIGHUP alike: exit 0, a stop asked for; after SIGHUP the terminal may be gone.
+        with contextlib.suppress(OSError):
+            print(f"\nposedetector: stopped; {done}", file=sys.stderr)
     return 0
