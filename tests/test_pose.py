@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -17,8 +18,9 @@ from posedetector.geometry.transforms import (
 )
 from posedetector.io.settings import TagSettings
 from posedetector.markers.boards import marker_object_points
+from posedetector.pantilt.sim.scene import follow_camera
 from posedetector.pipeline import PosePipeline
-from posedetector.pose.single import MarkerPose
+from posedetector.pose.single import MarkerPose, solve_marker_candidates
 from posedetector.sim.effects import Effects, apply_camera, to_uint8
 from posedetector.sim.renderer import Placement, Renderer
 from posedetector.sim.scene import FACING_CAMERA, default_camera
@@ -118,3 +120,16 @@ def test_stream_keeps_the_consistent_solution_when_ippe_is_ambiguous() -> None:
     assert single_flips >= 2  # the sequence really is ambiguous for one-frame IPPE
     assert max(ambiguities) > PosePipeline.AMBIGUOUS
     assert stream_flips == 0
+
+
+def test_a_frontal_view_that_ippe_square_cannot_solve_still_gets_its_pose() -> None:
+    """OpenCV 5's IPPE_SQUARE returns NaN for these corners of a 50 mm marker (found by the follow tests);
+    the pose must be finite, reproject onto the corners, and scale with the marker's side."""
+    cam = follow_camera(320, 240)
+    corners = np.array([(52, 105), (82, 105), (82, 134), (52, 134)], float)
+    rvec, tvec, err = solve_marker_candidates(corners, 50.0, cam).solutions[0]
+    assert np.isfinite(rvec).all() and np.isfinite(tvec).all() and err < 0.5
+    back, _ = cv2.projectPoints(marker_object_points(50.0), rvec, tvec, cam.camera_matrix, cam.dist_coeffs)
+    assert np.abs(back.reshape(4, 2) - corners).max() < 0.5
+    _, tvec_60, _ = solve_marker_candidates(corners, 60.0, cam).solutions[0]  # solved by IPPE_SQUARE
+    assert np.allclose(tvec, tvec_60 * 50.0 / 60.0, rtol=1e-6)

@@ -107,19 +107,27 @@ class PoseCandidates:
 
 
 def solve_marker_candidates(corners_px: np.ndarray, side_mm: float, camera: CameraModel) -> PoseCandidates:
-    """Both ``SOLVEPNP_IPPE_SQUARE`` solutions (marker2cam) for one marker's corners, best first."""
+    """Both IPPE solutions (marker2cam) for one marker's corners, best first; raises ``ValueError``
+    when OpenCV finds no finite one."""
     obj = marker_object_points(side_mm)
     img = np.asarray(corners_px, dtype=np.float64).reshape(4, 1, 2)
-    n, rvecs, tvecs, errs = cv2.solvePnPGeneric(
-        obj, img, camera.camera_matrix, camera.dist_coeffs, flags=cv2.SOLVEPNP_IPPE_SQUARE
-    )
-    if not n:
+    out: list[tuple[np.ndarray, np.ndarray, float]] = []
+    # IPPE_SQUARE returns NaN for some exactly frontal, axis-aligned views; the general planar IPPE,
+    # the same method on the same four points, does not.
+    for method in (cv2.SOLVEPNP_IPPE_SQUARE, cv2.SOLVEPNP_IPPE):
+        n, rvecs, tvecs, errs = cv2.solvePnPGeneric(
+            obj, img, camera.camera_matrix, camera.dist_coeffs, flags=method
+        )
+        # OpenCV's error is RMS per coordinate; ours is RMS per corner (distance), √2 larger.
+        out = [
+            (rvec.ravel(), tvec.ravel(), float(e) * np.sqrt(2.0))
+            for rvec, tvec, e in zip(rvecs, tvecs, np.ravel(errs), strict=True)
+            if np.isfinite(rvec).all() and np.isfinite(tvec).all() and np.isfinite(e)
+        ]
+        if out:
+            break
+    if not out:
         raise ValueError("solvePnP failed")
-    # OpenCV's error is RMS per coordinate; ours is RMS per corner (distance), √2 larger.
-    out = [
-        (rvec.ravel(), tvec.ravel(), float(e) * np.sqrt(2.0))
-        for rvec, tvec, e in zip(rvecs, tvecs, np.ravel(errs), strict=True)
-    ]
     out.sort(key=lambda s: s[2])
     return PoseCandidates(out)
 
