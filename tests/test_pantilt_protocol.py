@@ -50,6 +50,9 @@ def test_line_protocol_encoding_and_parsing() -> None:
     with pytest.raises(ValueError):
         lp.encode_targets(2600, 1500)
     assert lp.encode_limits("S", 500.4, 0) == b"S 500 0\n"
+    # a tiny positive limit is still a limit: 0 would tell the board "unlimited"
+    assert lp.encode_limits("A", 0.3, 0.0) == b"A 1 0\n"
+    assert lp.encode_limits("S", 70000, -5) == b"S 65535 0\n"
     assert lp.parse_position("POS 1500 0") == (1500, 0)
     assert lp.parse_error("ERR 3 out of range") == (3, "out of range")
     assert lp.parse_error("OK") is None

@@ -57,10 +57,13 @@ def encode_targets(pan_us: int, tilt_us: int) -> bytes:
 
 
 def encode_limits(kind: str, pan: int, tilt: int) -> bytes:
-    """``S <pan> <tilt>`` (µs/s) or ``A <pan> <tilt>`` (µs/s²); 0 is unlimited; each 0..65535."""
+    """``S <pan> <tilt>`` (µs/s) or ``A <pan> <tilt>`` (µs/s²); 0 is unlimited; each 0..65535.
+
+    A positive limit is sent as at least 1, never rounded to 0 (which the board reads as no limit).
+    """
     if kind not in ("S", "A"):
         raise ValueError(kind)
-    pan, tilt = (min(max(0, int(round(v))), 65535) for v in (pan, tilt))
+    pan, tilt = (min(max(1 if v > 0 else 0, int(round(v))), 65535) for v in (pan, tilt))
     return f"{kind} {pan} {tilt}\n".encode("ascii")
 
 
