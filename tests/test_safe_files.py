@@ -180,16 +180,21 @@ def test_a_write_never_reads_a_device_nor_replaces_it(kind: str, tmp_path: Path)
 
 
 @pytest.mark.parametrize("flag", ["--jsonl", "--csv"])
-def test_detect_refuses_a_device_or_fifo_for_its_poses(flag: str, tmp_path: Path) -> None:
+def test_detect_streams_poses_to_a_device_or_fifo_and_refuses_a_folder(flag: str, tmp_path: Path) -> None:
+    """The pose sinks only open and append: /dev/null and a pipe's reader are what users stream to."""
+    other = ["--jsonl", str(tmp_path / "p.jsonl")] if flag == "--csv" else []
+    done = run_cli_limited("detect", "--source", "synthetic", "--max-frames", "2", *other, flag, "/dev/null")
+    assert done.returncode == 0, done.stderr
     pipe = fifo(tmp_path)
-    for path, kind in [
-        ("/dev/null", "a character device"),
-        (str(pipe), "a FIFO"),
-        (str(tmp_path), "a folder"),
-    ]:
-        other = ["--jsonl", str(tmp_path / "p.jsonl")] if flag == "--csv" else []
-        done = run_cli_limited("detect", "--source", "synthetic", "--max-frames", "1", *other, flag, path)
-        assert_one_line_refusal(done.returncode, done.stderr, f"cannot write {flag} {path}", kind)
+    reader = subprocess.Popen(["cat", str(pipe)], stdout=subprocess.PIPE, text=True)
+    done = run_cli_limited("detect", "--source", "synthetic", "--max-frames", "2", *other, flag, str(pipe))
+    got = reader.communicate(timeout=30)[0]
+    assert done.returncode == 0, done.stderr
+    assert len(got.splitlines()) >= 2 and "DICT_6X6_250" in got, got[:200]  # the poses came through
+    done = run_cli_limited(
+        "detect", "--source", "synthetic", "--max-frames", "1", *other, flag, str(tmp_path)
+    )
+    assert_one_line_refusal(done.returncode, done.stderr, f"cannot write {flag} {tmp_path}", "a folder")
     assert is_char_device(Path("/dev/null"))
 
 

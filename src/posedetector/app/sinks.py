@@ -24,18 +24,18 @@ class Sink(Protocol):
 
 def check_writable(path: str, flag: str) -> None:
     """Raises the :class:`InputError` opening ``path`` would (``flag`` names it), without opening it:
-    ``-``, a regular file or a new file in an existing folder; never a folder, a device or a FIFO.
+    ``-``, a file, or a stream such as ``/dev/null`` or a FIFO; never a folder or a missing folder.
 
     So that a command writing two files refuses a bad second one before it empties the first.
     """
-    check_output_file(path, flag)
+    check_output_file(path, flag or None, stream=True)
 
 
 def _open_text(path: str, flag: str) -> tuple[TextIO, bool]:
     """``path`` opened for writing (``-``: stdout, not owned); ``flag`` names it in the error."""
     if path == "-":
         return sys.stdout, False
-    check_output_file(path, flag or None)  # a FIFO would block the open, a device swallow the poses
+    check_writable(path, flag)
     try:
         return open(path, "w", newline="", encoding="utf-8"), True  # noqa: SIM115
     except OSError as e:

@@ -57,6 +57,7 @@ def check_output_file(
     flag: str | None,
     *,
     make_parents: bool = False,
+    stream: bool = False,
     error: type[PoseDetectorError] = InputError,
 ) -> None:
     """Raises ``error`` (one line naming ``flag`` and ``path``) unless ``path`` may be written as a file.
@@ -64,7 +65,9 @@ def check_output_file(
     Allowed: ``-`` (stdout), an existing regular file we may write, or a new file whose folder exists
     (with ``make_parents``: whose nearest existing ancestor is a folder, the rest to be created).
     Refused: a folder, a device, a FIFO, a socket (symbolic links followed), a missing folder, no
-    permission. Nothing is opened or created.
+    permission. With ``stream`` (a writer that only opens and appends, such as the pose sinks) a
+    device or a FIFO is allowed too: ``/dev/null``, ``/dev/stdout``, ``>(cmd)``. Nothing is opened
+    or created.
     """
     if str(path) == "-":
         return
@@ -73,6 +76,8 @@ def check_output_file(
     kind = special_kind(target)
     if kind == "a folder":
         raise error(f"cannot write {where}: it is a folder, give a file name")
+    if kind is not None and stream:
+        return
     if kind is not None:
         raise error(f"cannot write {where}: it is {kind}, not a regular file")
     if target.exists():
