@@ -3,12 +3,16 @@ with the servos left safe where the link still works."""
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
+import pty
 import re
+import select
 import signal
 import subprocess
 import sys
+import termios
 import time
 from pathlib import Path
 
@@ -182,3 +186,55 @@ def test_sigterm_and_sighup_stop_as_ctrl_c_does(signum: int) -> None:
     pan, tilt = dev.channels[0], dev.channels[1]
     assert pan.target == tilt.target == 6000  # 1500 µs: home
     assert pan.speed == tilt.speed == mp.speed_units(20.0 * 500 / 90)  # at the home rate
+
+
+def test_under_nohup_a_hang_up_does_not_stop_the_run() -> None:
+    """nohup ignores SIGHUP so that the run outlives its terminal; the CLI must not undo that."""
+    dev = SimMaestro()
+    with PtySimulator(dev) as sim:
+        args = ("follow", "--pantilt", sim.port, "--protocol", "maestro", "--jsonl", "-", "--realtime")
+        p = _cli(*args, prefix=("nohup",))
+        assert p.stdout is not None
+        for _ in range(10):
+            json.loads(p.stdout.readline())
+        p.send_signal(signal.SIGHUP)
+        for _ in range(15):  # still following after the hang-up
+            json.loads(p.stdout.readline())
+        assert p.poll() is None
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=30)
+        time.sleep(0.05)
+    assert p.returncode == 0 and err.strip().endswith("stopped; servos homing"), err
+    assert dev.channels[0].target == dev.channels[1].target == 6000
+
+
+def _controlling_terminal() -> None:
+    """In the child: a session of its own, with its stdin (the pty) as the controlling terminal."""
+    os.setsid()
+    fcntl.ioctl(0, termios.TIOCSCTTY, 0)
+
+
+def test_closing_its_terminal_homes_the_servos_and_exits_cleanly() -> None:
+    """An ssh session dropped: the kernel sends SIGHUP as the terminal goes, so the stop's own
+    status output meets EIO; the servos must still home and the run end as on Ctrl+C."""
+    dev = SimMaestro()
+    master, slave = pty.openpty()
+    with PtySimulator(dev) as sim:
+        env = dict(os.environ, PYTHONPATH=str(REPO / "src"), TERM="xterm")
+        argv = [sys.executable, "-m", "posedetector", "follow", "--pantilt", sim.port, "--protocol"]
+        p = subprocess.Popen(
+            [*argv, "maestro", "--realtime"], stdin=slave, stdout=slave, stderr=slave, env=env,
+            preexec_fn=_controlling_terminal,
+        )  # fmt: skip
+        os.close(slave)
+        seen, deadline = b"", time.monotonic() + 30
+        while seen.count(b"TRACK") < 5 and time.monotonic() < deadline:  # following, status lines drawn
+            if select.select([master], [], [], 0.2)[0]:
+                seen += os.read(master, 65536)
+        assert b"TRACK" in seen, seen[-500:]
+        os.close(master)  # the hang-up
+        code = p.wait(timeout=30)
+        time.sleep(0.05)
+    assert code == 0
+    assert dev.channels[0].target == dev.channels[1].target == 6000  # homed
+    assert dev.channels[0].speed == mp.speed_units(20.0 * 500 / 90)

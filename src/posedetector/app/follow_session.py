@@ -498,7 +498,8 @@ SIGTERM, and the SIGHUP of a closed terminal or a dropped SSH session."""
 @contextmanager
 def signals_stop(session: FollowSession) -> Iterator[None]:
     """While inside (main thread), each of :data:`STOP_SIGNALS` asks ``session`` to stop
-    (:meth:`FollowSession.request_stop`), SIGTERM and SIGHUP exactly as Ctrl+C.
+    (:meth:`FollowSession.request_stop`), SIGTERM and SIGHUP exactly as Ctrl+C; a signal that is
+    ignored on entry (``nohup``) stays ignored.
 
     During an exchange with the board that exchange ends first; the stop follows it and the loop's next
     motion command ends the run (:class:`Halted`). Anywhere else the signal also raises
@@ -513,7 +514,9 @@ def signals_stop(session: FollowSession) -> Iterator[None]:
         if not session.exchanging:
             raise KeyboardInterrupt
 
-    previous = {signum: signal.signal(signum, handler) for signum in STOP_SIGNALS}
+    # A signal the caller ignores stays ignored (SIGHUP under nohup: the run is meant to outlive it).
+    wanted = [signum for signum in STOP_SIGNALS if signal.getsignal(signum) is not signal.SIG_IGN]
+    previous = {signum: signal.signal(signum, handler) for signum in wanted}
     try:
         yield
     finally:

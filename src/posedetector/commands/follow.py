@@ -194,7 +194,12 @@ def run(args: argparse.Namespace) -> int:
                 )
             try:
                 for step in session.steps(args.max_frames):
-                    sink(step)
+                    try:
+                        sink(step)
+                    except OSError:
+                        if not session.halted:
+                            raise
+                        break  # SIGHUP: the terminal went with it; the stop is under way
             except PanTiltError:
                 raise  # the session said what it could still do for the servos
             except Exception:
@@ -202,7 +207,8 @@ def run(args: argparse.Namespace) -> int:
                 session.stop()
                 raise
             finally:
-                sink.close()
+                with contextlib.suppress(OSError):  # a hung-up terminal cannot take the last line
+                    sink.close()
             interrupted = session.halted  # Ctrl+C during an exchange ended the loop
             done = session.stop()
         except KeyboardInterrupt:
