@@ -17,6 +17,7 @@ import signal
 import stat
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -403,3 +404,22 @@ def test_the_manifest_is_what_sha256sum_checks(tmp_path: Path) -> None:
     save_npy_pair(model(1.0), folder)
     done = subprocess.run(["sha256sum", "-c", NPY_MANIFEST], cwd=folder, capture_output=True, text=True)
     assert done.returncode == 0 and done.stdout.count(": OK") == 2, done.stdout
+
+
+def test_a_pair_the_original_system_writes_after_an_interrupted_write_is_the_one_read(tmp_path: Path) -> None:
+    """Killed after its manifest committed the new pair (the staged files not yet renamed), then the
+    original system saves a pair of its own: that newer pair is read, not our staged copy."""
+    folder = tmp_path / "calib"
+    save_npy_pair(model(1.0), folder)
+    done = run_limited(["-c", _KILLED_WRITE, str(folder), "3"])  # 2 staged files, then the manifest
+    assert done.returncode == -signal.SIGKILL, done.stderr
+    assert _which(folder) == "new" and any(p.name.endswith(".new") for p in folder.iterdir())
+    time.sleep(0.01)  # a later modification time, as a later save has
+    np.save(folder / NPY_MATRIX_FILE, model(4.0).camera_matrix)
+    np.save(folder / NPY_DIST_FILE, model(4.0).dist_coeffs.reshape(1, -1))
+    back = load_calibration(folder, SIZE)
+    np.testing.assert_array_equal(back.camera_matrix, model(4.0).camera_matrix)
+    (folder / f".{NPY_MANIFEST}.123.deadbeef.tmp").write_bytes(b"half")  # a kill inside the commit
+    save_npy_pair(model(3.0), folder)  # finishes nothing stale, leaves nothing hidden
+    np.testing.assert_array_equal(load_calibration(folder, SIZE).camera_matrix, model(3.0).camera_matrix)
+    assert [p.name for p in folder.iterdir() if p.name.startswith(".")] == []

@@ -187,6 +187,15 @@ def _read_manifest(folder: Path) -> dict[str, str] | None:
     return sums
 
 
+def _not_older(staged: Path, live: Path) -> bool:
+    """``staged`` is at least as new as ``live`` (or ``live`` is gone): a file written over the pair
+    after an interrupted write of ours (the original system saving its own) wins over our staged copy."""
+    try:
+        return staged.stat().st_mtime_ns >= live.stat().st_mtime_ns
+    except FileNotFoundError:
+        return True
+
+
 def _pair_bytes(folder: Path) -> dict[str, bytes | None]:
     """The pair's bytes (None: missing). With a manifest, each file is the one with the listed checksum:
     the file itself, or its staged copy when a write was cut short after the manifest committed it."""
@@ -200,7 +209,8 @@ def _pair_bytes(folder: Path) -> dict[str, bytes | None]:
         if data is not None and _sha256(data) == sums[name]:
             continue
         staged = _read_if_there(_staged_path(folder / name))
-        if staged is not None and _sha256(staged) == sums[name]:
+        fresh = _not_older(_staged_path(folder / name), folder / name)
+        if staged is not None and _sha256(staged) == sums[name] and fresh:
             pair[name] = staged
         else:
             stale.append(name)
@@ -551,10 +561,12 @@ def _finish_interrupted_pair(folder: Path) -> None:
         staged = _staged_path(folder / name)
         if staged.exists():
             data = _read_if_there(staged)
-            if sums is not None and data is not None and _sha256(data) == sums[name]:
+            ours = sums is not None and data is not None and _sha256(data) == sums[name]
+            if ours and _not_older(staged, folder / name):
                 os.replace(staged, folder / name)
             else:
                 staged.unlink()
+    for name in (*NPY_FILES, NPY_MANIFEST):
         for tmp in folder.glob(f".{name}*.tmp"):  # replace_atomically's, left by a kill
             with contextlib.suppress(OSError):
                 tmp.unlink()
