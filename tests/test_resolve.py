@@ -11,7 +11,7 @@ import pytest
 from calibration_helpers import pinhole_calibration
 from posedetector.app import resolve
 from posedetector.app.status import for_the_app
-from posedetector.errors import CalibrationFileError
+from posedetector.errors import CalibrationFileError, InputError
 from posedetector.io.settings import CameraSettings, TagSettings
 from posedetector.io.settings_file import Settings
 from posedetector.sources import make_source
@@ -86,3 +86,16 @@ def test_given_marker_values_win_and_the_scenes_sizes_apply_only_to_its_own_mark
     assert resolve.marker_settings(scene, marker_mm=25.0) == TagSettings("DICT_5X5_100", 25.0, {})
     assert resolve.marker_settings(scene, "DICT_4X4_50") == TagSettings("DICT_4X4_50", 40.0, {})
     assert resolve.marker_settings(SceneHints()) == TagSettings("DICT_6X6_250", 50.0, {})
+
+
+def test_marker_sides_have_one_range_for_every_command() -> None:
+    """0.1..100000 mm, both ends allowed: the range detect, follow and the app all check."""
+
+    assert TagSettings(marker_mm=100_000).marker_mm == 100_000 and TagSettings(marker_mm=0.1).marker_mm == 0.1
+    for bad in (1e-9, 100_001.0, float("nan"), float("inf"), -5.0):
+        with pytest.raises(
+            InputError, match=r"marker side \(--marker-mm\) must be positive, in 0.1..100000 mm"
+        ):
+            TagSettings(marker_mm=bad)
+    with pytest.raises(InputError, match=r"marker side of id 7 \(--marker-size\) must be positive"):
+        TagSettings(marker_sizes_mm={7: float("nan")})

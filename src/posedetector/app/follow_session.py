@@ -39,7 +39,7 @@ from typing import Any, TextIO
 
 from posedetector.errors import InputError, PoseDetectorError
 from posedetector.geometry.camera_model import CameraModel
-from posedetector.io.settings import CameraSettings, TagSettings
+from posedetector.io.settings import MARKER_MM_RANGE, CameraSettings, TagSettings
 from posedetector.io.settings_file import PanTiltSettings
 from posedetector.markers import dictionaries
 from posedetector.markers.detector import Refinement
@@ -161,7 +161,7 @@ FOLLOW_SETTINGS: dict[str, Setting] = {
         ),
         Setting("camera.fps", "frame rate", "--fps", 1.0, 1000.0, "frames/s"),
         # The markers' sides scale every position the controller is given.
-        Setting("marker_mm", "marker side", "--marker-mm", 0.1, 100_000.0, "mm"),
+        Setting("marker_mm", "marker side", "--marker-mm", *MARKER_MM_RANGE, "mm"),
     )
 }
 """The allowed range of every number of a follow run, by its place in :class:`FollowConfig` (the
@@ -185,14 +185,10 @@ def controller_config(**fields: Any) -> ControllerConfig:
 
 
 def check_markers(tags: TagSettings, follow_id: int | None) -> None:
-    """The markers' sides against :data:`FOLLOW_SETTINGS`, the followed id against the dictionary.
+    """The followed id against the dictionary (the markers' sides are :class:`TagSettings`' own check).
 
     Raises :class:`~posedetector.errors.InputError`.
     """
-    side = FOLLOW_SETTINGS["marker_mm"]
-    side.check(tags.marker_mm)
-    for marker_id, mm in tags.marker_sizes_mm.items():
-        side.check(mm, f"marker side of id {marker_id} (--marker-size)")
     if follow_id is not None:
         d = dictionaries.info(tags.dictionary)
         if not 0 <= follow_id < d.num_ids:

@@ -56,6 +56,16 @@ class CameraSettings:
         return w, h
 
 
+MARKER_MM_RANGE = (0.1, 100_000.0)
+"""The sides (mm) a marker may have: the smallest any camera could measure, the largest a table holds."""
+
+
+def _check_side(side_mm: float, what: str) -> None:
+    low, high = MARKER_MM_RANGE
+    if not low <= side_mm <= high:  # also false for NaN
+        raise InputError(f"{what} must be positive, in {low:g}..{high:g} mm, got {side_mm:g}")
+
+
 @dataclass(frozen=True)
 class TagSettings:
     """Which markers to look for: a dictionary, a default side and optional per-id sides (mm)."""
@@ -67,12 +77,10 @@ class TagSettings:
     def __post_init__(self) -> None:
         d = dictionaries.info(self.dictionary)
         object.__setattr__(self, "dictionary", d.name)
-        if not 0 < self.marker_mm < 100_000:
-            raise InputError(f"marker side {self.marker_mm:g} mm must be positive")
+        _check_side(self.marker_mm, "marker side (--marker-mm)")
         for marker_id, side in self.marker_sizes_mm.items():
             dictionaries.check_id(d.name, marker_id)
-            if not 0 < side < 100_000:
-                raise InputError(f"marker side {side:g} mm for id {marker_id} must be positive")
+            _check_side(side, f"marker side of id {marker_id} (--marker-size)")
 
     def side_mm(self, marker_id: int) -> float:
         return self.marker_sizes_mm.get(marker_id, self.marker_mm)
