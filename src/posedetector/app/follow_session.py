@@ -20,8 +20,10 @@ The numbers. Every number of a run that reaches the controller or the board (gai
 the target, the baud rate, the marker to follow, the frame rate, the markers' sides) is checked against
 :data:`FOLLOW_SETTINGS`, the one table of their allowed ranges, before anything is opened:
 :class:`FollowConfig` refuses to be built otherwise (so the CLI and the Follow screen get the same
-checks), :func:`controller_config` applies the same table before the controller's own checks, and
-:meth:`FollowSession.open` checks the markers against the dictionary the camera's scene uses.
+checks) and :func:`controller_config` applies the same table before the controller's own checks.
+One check needs the camera: :meth:`FollowSession.open` checks the marker to follow against the
+dictionary the camera's scene uses, after the board was opened and asked where it points, before
+any motion command.
 """
 
 from __future__ import annotations
