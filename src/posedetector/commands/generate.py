@@ -67,7 +67,6 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"give --id N or --ids SPEC (valid ids for {name}: {info(name).id_range})")
     if args.size_px <= 0:
         raise InputError(f"--size-px must be positive, got {args.size_px}")
-    tags.check_size_px(args.size_px)
     if not args.marker_mm > 0:
         raise InputError(f"--marker-mm must be positive, got {args.marker_mm:g}")
     for path in tags.generate(
