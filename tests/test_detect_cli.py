@@ -293,3 +293,31 @@ def test_the_csv_is_the_same_with_or_without_the_json_lines(
     assert run_cli(args, capsys)[0] == 0
     rows = alone.read_text().splitlines()
     assert len(rows) > 5 and rows == beside.read_text().splitlines()
+
+
+def test_an_output_that_is_one_of_the_inputs_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """--jsonl or --csv naming the calibration, the video or an object file destroyed it (exit 0)."""
+    calib = pinhole_calibration(tmp_path / "c.yaml", 1280, 720)
+    video = tmp_path / "v.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (320, 240))
+    for k in range(3):
+        writer.write(np.full((240, 320, 3), 60 * k, np.uint8))
+    writer.release()
+    (tmp_path / "link.yaml").symlink_to(calib)
+    before = {p: p.read_bytes() for p in (calib, video)}
+    cases = [
+        (["--calib", str(calib), "--jsonl", str(calib)], f"--jsonl {calib} is the --calib file"),
+        (["--calib", str(calib), "--jsonl", "-", "--csv", str(tmp_path / "link.yaml")], "--csv"),
+        (["--source", str(video), "--calib", str(calib), "--jsonl", str(video)], "is the --source file"),
+    ]
+    for args, text in cases:
+        code, _, err = run_cli(["detect", "--max-frames", "1", *args], capsys)
+        assert code == 2 and err.count("\n") == 1 and text in err and "destroy" in err, err
+    assert {p: p.read_bytes() for p in (calib, video)} == before
+    code, _, err = run_cli(
+        ["follow", "--calib", str(calib), "--jsonl", str(calib), "--max-frames", "1"], capsys
+    )
+    assert code == 2 and f"--jsonl {calib} is the --calib file" in err, err
+    assert calib.read_bytes() == before[calib]

@@ -9,6 +9,7 @@ from posedetector.app import resolve
 from posedetector.app.sinks import ConsoleTable, CsvSink, JsonlSink, Sink, check_writable
 from posedetector.commands.common import add_source_args, add_tag_args, camera_settings, tag_settings
 from posedetector.errors import InputError
+from posedetector.io.files import refuse_outputs_over_inputs
 from posedetector.markers.detector import REFINEMENTS
 from posedetector.pipeline import PosePipeline
 from posedetector.pose.filters import PoseFilter
@@ -81,6 +82,10 @@ def run(args: argparse.Namespace) -> int:
             "--csv - needs --jsonl PATH: stdout carries one stream (the live table or JSON lines)"
         )
     spec = SourceSpec.parse(args.source)
+    refuse_outputs_over_inputs(
+        [("--jsonl", args.jsonl), ("--csv", args.csv)],
+        [("--calib", args.calib), ("--source", spec.file), *(("--object", f) for f in args.object)],
+    )
     source = make_source(camera_settings(args, realtime_default=args.jsonl is None))
     with source:
         info = source.info

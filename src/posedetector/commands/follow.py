@@ -24,6 +24,7 @@ from posedetector.commands.common import (
 )
 from posedetector.errors import InputError
 from posedetector.geometry.camera_model import CameraModel
+from posedetector.io.files import refuse_outputs_over_inputs
 from posedetector.io.settings import TagSettings
 from posedetector.markers.detector import REFINEMENTS
 from posedetector.pantilt import PROTOCOLS
@@ -156,6 +157,7 @@ def run(args: argparse.Namespace) -> int:
         target_z_mm=args.target_z,
     )
     pan, tilt = _axis(args, "pan"), _axis(args, "tilt")
+    refuse_outputs_over_inputs([("--jsonl", args.jsonl)], [("--calib", args.calib)])
     camera = camera_settings(args, realtime_default=args.jsonl is None)  # validates the mode flags
     config = FollowConfig(
         url,

@@ -16,7 +16,7 @@ import errno
 import os
 import secrets
 import stat
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 from posedetector.errors import InputError, PoseDetectorError
@@ -200,3 +200,24 @@ def replace_atomically(
             tmp.unlink(missing_ok=True)
         raise
     return p
+
+
+def refuse_outputs_over_inputs(
+    outputs: Iterable[tuple[str, str | os.PathLike[str] | None]],
+    inputs: Iterable[tuple[str, str | os.PathLike[str] | None]],
+) -> None:
+    """Raises :class:`InputError` when an output (flag, path) names the same file as an input: writing
+    it would destroy the input (``--jsonl c.yaml`` beside ``--calib c.yaml``). ``-`` and unset paths
+    are skipped; links are followed."""
+    existing = [(flag, Path(p).expanduser()) for flag, p in inputs if p and str(p) != "-"]
+    for out_flag, out in outputs:
+        if not out or str(out) == "-":
+            continue
+        target = Path(out).expanduser()
+        for in_flag, source in existing:
+            with contextlib.suppress(OSError):  # a missing file is no input to lose
+                if os.path.samefile(target, source):
+                    raise InputError(
+                        f"{out_flag} {out} is the {in_flag} file: writing there would destroy it; "
+                        "give another path"
+                    )
