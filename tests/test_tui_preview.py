@@ -176,6 +176,19 @@ def test_recorder_writes_the_jsonl_contract_and_a_csv_row_per_marker(tmp_path: P
     assert (summary.frames, summary.rows) == (2, 2)
 
 
+def test_two_recordings_started_in_the_same_second_keep_both(tmp_path: Path) -> None:
+    first = PoseRecorder(tmp_path)
+    first(result(0))
+    first.close()
+    second = PoseRecorder(tmp_path)  # the same second, or a clock set back: never over the first
+    second(result(1))
+    second.close()
+    assert first.jsonl_path != second.jsonl_path and first.csv_path != second.csv_path
+    assert json.loads(first.jsonl_path.read_text())["frame"] == 0
+    assert json.loads(second.jsonl_path.read_text())["frame"] == 1
+    assert len(list(tmp_path.glob("*.jsonl"))) == 2 and len(list(tmp_path.glob("*.csv"))) == 2
+
+
 def test_recording_slot_ignores_writes_when_stopped(tmp_path: Path) -> None:
     slot = RecordingSlot()
     slot.write(result(0))  # nothing recording: no error

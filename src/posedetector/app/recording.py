@@ -30,9 +30,20 @@ class RecordingSummary:
     seconds: float
 
 
+def _free_stem(folder: Path, stem: str) -> str:
+    """``stem``, or ``stem-2``, ``stem-3``... : the first whose .jsonl and .csv are both new in ``folder``
+    (two recordings started within one second must not write over each other)."""
+    candidate, n = stem, 1
+    while (folder / f"{candidate}.jsonl").exists() or (folder / f"{candidate}.csv").exists():
+        n += 1
+        candidate = f"{stem}-{n}"
+    return candidate
+
+
 class PoseRecorder:
     """Writes every result it is given to ``<stem>.jsonl`` (:class:`JsonlSink`) and ``<stem>.csv``
-    (:class:`CsvSink`) in ``folder`` (created if needed; ``stem`` defaults to ``poses-DATE-TIME``).
+    (:class:`CsvSink`) in ``folder`` (created if needed; ``stem`` defaults to ``poses-DATE-TIME``, with
+``-2``, ``-3``... when a recording of that second is already there).
 
     Raises :class:`InputError` when the folder or a file cannot be created.
     """
@@ -43,7 +54,7 @@ class PoseRecorder:
             folder.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise InputError(f"cannot create the recordings folder {folder}: {e.strerror}") from None
-        stem = stem or time.strftime("poses-%Y%m%d-%H%M%S")
+        stem = stem or _free_stem(folder, time.strftime("poses-%Y%m%d-%H%M%S"))
         self.jsonl_path = (folder / f"{stem}.jsonl").resolve()
         self.csv_path = (folder / f"{stem}.csv").resolve()
         self._jsonl = JsonlSink(str(self.jsonl_path), flag="")
