@@ -42,8 +42,8 @@ def _free_stem(folder: Path, stem: str) -> str:
 
 class PoseRecorder:
     """Writes every result it is given to ``<stem>.jsonl`` (:class:`JsonlSink`) and ``<stem>.csv``
-    (:class:`CsvSink`) in ``folder`` (created if needed; ``stem`` defaults to ``poses-DATE-TIME``, with
-``-2``, ``-3``... when a recording of that second is already there).
+    (:class:`CsvSink`) in ``folder`` (created if needed). ``stem`` defaults to ``poses-DATE-TIME``,
+    with ``-2``, ``-3``... when a recording of that second is already there.
 
     Raises :class:`InputError` when the folder or a file cannot be created.
     """
