@@ -105,6 +105,9 @@ def test_marker_set_and_charuco_definitions(tmp_path: Path) -> None:
     assert len(load_object(tmp_path / "ch.json").marker_ids) == 17
 
 
+MARKERS = '{"dictionary": "DICT_4X4_50", "markers": ['
+
+
 @pytest.mark.parametrize(
     ("content", "expected"),
     [
@@ -114,6 +117,21 @@ def test_marker_set_and_charuco_definitions(tmp_path: Path) -> None:
         ('{"dictionary": "DICT_4X4_50", "markers": [{"id": 99, "side_mm": 5}]}', "0..49"),
         ('{"dictionary": "NOPE", "markers": []}', "unknown dictionary"),
         ("[1, 2]", "expected a JSON object"),
+        # Lengths, positions and sizes OpenCV would take: a negative side read z = 5044 mm, exit 0;
+        # a [0, 0] board or a marker larger than its square raised cv2's SystemError.
+        (MARKERS + '{"id": 1, "side_mm": -30}]}', r"id 1: side_mm must be in"),
+        (MARKERS + '{"id": 1, "side_mm": NaN}]}', r"side_mm must be in"),
+        (MARKERS + '{"id": 1, "side_mm": 30, "tvec_mm": [0, Infinity, 0]}]}', r"id 1: tvec_mm must be three"),
+        (
+            '{"type": "grid", "dictionary": "DICT_4X4_50", "size": [0, 0], "marker_mm": 40, '
+            '"separation_mm": 10}',
+            r"size must be two whole numbers of 1..100",
+        ),
+        (
+            '{"type": "charuco", "dictionary": "DICT_4X4_50", "size": [5, 7], "square_mm": 20, '
+            '"marker_mm": 30}',
+            r"marker_mm 30 must be smaller than square_mm 20",
+        ),
     ],
 )
 def test_bad_object_files(tmp_path: Path, content: str, expected: str) -> None:

@@ -30,6 +30,7 @@ from posedetector.errors import InputError
 from posedetector.geometry.camera_model import CameraModel
 from posedetector.geometry.transforms import euler_zyx_deg, rvec_to_matrix
 from posedetector.io.files import read_input_file
+from posedetector.io.settings import MARKER_MM_RANGE
 from posedetector.markers import dictionaries
 from posedetector.markers.boards import marker_object_points
 from posedetector.markers.detector import Detection
@@ -47,9 +48,10 @@ class RigidObject:
         corners = {}
         for m in markers:
             marker_id = dictionaries.check_id(dictionary, int(m["id"]))
-            r = rvec_to_matrix(np.asarray(m.get("rvec", [0, 0, 0]), dtype=np.float64))
-            t = np.asarray(m.get("tvec_mm", [0, 0, 0]), dtype=np.float64)
-            corners[marker_id] = marker_object_points(float(m["side_mm"])) @ r.T + t
+            rvec = _finite(m.get("rvec", [0, 0, 0]), f"id {marker_id}: rvec")
+            t = _finite(m.get("tvec_mm", [0, 0, 0]), f"id {marker_id}: tvec_mm")
+            side = _length(m["side_mm"], f"id {marker_id}: side_mm")
+            corners[marker_id] = marker_object_points(side) @ rvec_to_matrix(rvec).T + t
         return cls(name, dictionary, corners)
 
     @classmethod
@@ -120,6 +122,30 @@ def solve_object(obj: RigidObject, detections: list[Detection], camera: CameraMo
     return ObjectPose(obj.name, sorted(d.marker_id for d in seen), rvec.ravel(), tvec.ravel(), err)
 
 
+def _finite(value: object, what: str) -> np.ndarray:
+    """Three finite numbers, or ValueError naming ``what``."""
+    v = np.asarray(value, dtype=np.float64)
+    if v.shape != (3,) or not np.isfinite(v).all():
+        raise ValueError(f"{what} must be three finite numbers, got {value!r}")
+    return v
+
+
+def _length(value: object, what: str, low: float = MARKER_MM_RANGE[0]) -> float:
+    """A length in mm in ``low``..the largest marker side, or ValueError naming ``what``."""
+    mm = float(value)  # type: ignore[arg-type]
+    if not low <= mm <= MARKER_MM_RANGE[1]:  # also false for NaN
+        raise ValueError(f"{what} must be in {low:g}..{MARKER_MM_RANGE[1]:g} mm, got {mm:g}")
+    return mm
+
+
+def _board_size(value: object) -> tuple[int, int]:
+    """A board's (columns, rows), each 1..100, or ValueError."""
+    cols, rows = (int(x) for x in value)  # type: ignore[attr-defined]
+    if not (1 <= cols <= 100 and 1 <= rows <= 100):
+        raise ValueError(f"size must be two whole numbers of 1..100, got {value!r}")
+    return cols, rows
+
+
 def load_object(path: str | Path) -> RigidObject:
     """Read an object definition (see the module docstring); errors name the file and the problem."""
     p = Path(path)
@@ -142,19 +168,23 @@ def load_object(path: str | Path) -> RigidObject:
                 raise ValueError("no markers listed")
             return RigidObject.from_markers(name, dictionary, spec["markers"])
         if kind == "grid":
-            cols, rows = (int(x) for x in spec["size"])
+            cols, rows = _board_size(spec["size"])
             ids = np.arange(cols * rows) + int(spec.get("first_id", 0))
             for i in ids:
                 dictionaries.check_id(dictionary, int(i))
-            board = cv2.aruco.GridBoard(
-                (cols, rows), float(spec["marker_mm"]), float(spec["separation_mm"]), d, ids
-            )
+            marker_mm = _length(spec["marker_mm"], "marker_mm")
+            separation_mm = _length(spec["separation_mm"], "separation_mm", low=0.0)
+            board = cv2.aruco.GridBoard((cols, rows), marker_mm, separation_mm, d, ids)
             return RigidObject.from_board(name, dictionary, board)
         if kind == "charuco":
-            cols, rows = (int(x) for x in spec["size"])
-            board = cv2.aruco.CharucoBoard(
-                (cols, rows), float(spec["square_mm"]), float(spec["marker_mm"]), d
+            cols, rows = _board_size(spec["size"])
+            square_mm, marker_mm = (
+                _length(spec["square_mm"], "square_mm"),
+                _length(spec["marker_mm"], "marker_mm"),
             )
+            if not marker_mm < square_mm:
+                raise ValueError(f"marker_mm {marker_mm:g} must be smaller than square_mm {square_mm:g}")
+            board = cv2.aruco.CharucoBoard((cols, rows), square_mm, marker_mm, d)
             board.setLegacyPattern(bool(spec.get("legacy", False)))
             return RigidObject.from_board(name, dictionary, board)
         raise ValueError(f"unknown type {kind!r} (markers, grid or charuco)")
