@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -30,6 +31,9 @@ MARKER_KEYS = {
     "ambiguity",
     "sigma_mm",
 }
+
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def run_cli(args: list[str], capsys: pytest.CaptureFixture) -> tuple[int, str, str]:
@@ -321,3 +325,17 @@ def test_an_output_that_is_one_of_the_inputs_is_refused(
     )
     assert code == 2 and f"--jsonl {calib} is the --calib file" in err, err
     assert calib.read_bytes() == before[calib]
+
+
+@pytest.mark.parametrize("flag", ["--jsonl", "--csv"])
+def test_a_write_that_fails_is_one_line_not_a_traceback(flag: str, tmp_path: Path) -> None:
+    """/dev/full takes the open and refuses every write (ENOSPC), as a full disk does."""
+    assert Path("/dev/full").is_char_device()
+    other = ["--jsonl", str(tmp_path / "p.jsonl")] if flag == "--csv" else []
+    p = subprocess.run(
+        [sys.executable, "-m", "posedetector", "detect", "--max-frames", "3", *other, flag, "/dev/full"],
+        capture_output=True, text=True, timeout=120, env={**os.environ, "PYTHONPATH": str(REPO / "src")},
+    )  # fmt: skip
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    last = p.stderr.strip().splitlines()[-1]
+    assert last == f"posedetector: error: cannot write {flag} /dev/full: No space left on device"

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
 import sys
 import time
+from collections.abc import Iterator
 from typing import Protocol, TextIO
 
 from posedetector.errors import InputError
@@ -43,6 +45,37 @@ def _open_text(path: str, flag: str) -> tuple[TextIO, bool]:
         raise InputError(f"cannot write {where}: {e.strerror}") from None
 
 
+class _TextOut:
+    """A sink's text stream (``-``: stdout, not closed here): a write that fails (a full disk, a device
+    that takes nothing) is one :class:`InputError` naming the flag and the path, said once; a reader
+    that goes away (``BrokenPipeError``) is left to the command, for which it is no error."""
+
+    def __init__(self, path: str, flag: str) -> None:
+        self.fh, self._own = _open_text(path, flag)
+        self._where = f"{flag} {path}" if flag else path
+        self._failed = False
+
+    @contextlib.contextmanager
+    def writing(self) -> Iterator[TextIO]:
+        """Write inside, flushed at the end, so each frame reaches the reader as it happens."""
+        try:
+            yield self.fh
+            self.fh.flush()
+        except BrokenPipeError:
+            raise
+        except OSError as e:
+            self._failed = True
+            raise InputError(f"cannot write {self._where}: {e.strerror or e}") from None
+
+    def close(self) -> None:
+        if self._own:
+            try:
+                self.fh.close()
+            except OSError as e:
+                if not self._failed:  # the first failure was said already
+                    raise InputError(f"cannot write {self._where}: {e.strerror or e}") from None
+
+
 class JsonlSink:
     """One JSON object per frame (docs/jsonl.md), flushed per line so readers see each frame as it happens.
 
@@ -51,15 +84,14 @@ class JsonlSink:
     """
 
     def __init__(self, path: str, flag: str = "--jsonl") -> None:
-        self._fh, self._own = _open_text(path, flag)
+        self._out = _TextOut(path, flag)
 
     def __call__(self, result: FrameResult) -> None:
-        self._fh.write(json.dumps(result.to_json(), separators=(",", ":")) + "\n")
-        self._fh.flush()
+        with self._out.writing() as fh:
+            fh.write(json.dumps(result.to_json(), separators=(",", ":")) + "\n")
 
     def close(self) -> None:
-        if self._own:
-            self._fh.close()
+        self._out.close()
 
 
 CSV_COLUMNS = (
@@ -82,13 +114,18 @@ class CsvSink:
     """
 
     def __init__(self, path: str, flag: str = "--csv") -> None:
-        self._fh, self._own = _open_text(path, flag)
-        self._csv = csv.writer(self._fh)
-        self._csv.writerow(CSV_COLUMNS)
+        self._out = _TextOut(path, flag)
+        self._csv = csv.writer(self._out.fh)
+        with self._out.writing():
+            self._csv.writerow(CSV_COLUMNS)
         self.rows = 0
         """Marker rows written so far."""
 
     def __call__(self, result: FrameResult) -> None:
+        with self._out.writing():
+            self._write_rows(result)
+
+    def _write_rows(self, result: FrameResult) -> None:
         f = result.frame
         for m in result.markers:
             roll, pitch, yaw = m.euler_deg
@@ -99,11 +136,9 @@ class CsvSink:
                 + [f"{m.reprojection_error_px:.4f}", *sigma]
             )
             self.rows += 1
-        self._fh.flush()
 
     def close(self) -> None:
-        if self._own:
-            self._fh.close()
+        self._out.close()
 
 
 class ConsoleTable:
