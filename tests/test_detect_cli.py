@@ -71,13 +71,7 @@ def test_jsonl_to_file_and_frames_without_markers(tmp_path: Path, capsys: pytest
     folder = tmp_path / "blank"
     folder.mkdir()
     cv2.imwrite(str(folder / "empty.png"), np.full((480, 640, 3), 128, np.uint8))
-    calib = tmp_path / "cam.yaml"
-    fs = cv2.FileStorage(str(calib), cv2.FILE_STORAGE_WRITE)
-    fs.write("image_width", 640)
-    fs.write("image_height", 480)
-    fs.write("camera_matrix", np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]]))
-    fs.write("distortion_coefficients", np.zeros((1, 5)))
-    fs.release()
+    calib = pinhole_calibration(tmp_path / "cam.yaml", 640, 480)
     out_path = tmp_path / "poses.jsonl"
     code, _, err = run_cli(
         ["detect", "--source", str(folder), "--calib", str(calib), "--jsonl", str(out_path)], capsys

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from textual.widgets import Checkbox, ContentSwitcher, DataTable, Input, RadioButton, Select
 
+from calibration_helpers import pinhole_calibration
 from posedetector.app.recording import CSV_COLUMNS
 from posedetector.geometry.transforms import euler_zyx_deg, rvec_to_matrix
 from posedetector.io.settings import CameraSettings
@@ -315,13 +316,7 @@ def test_detect_refuses_without_calibration_and_offers_the_synthetic_camera(sett
 
 
 def test_detect_loads_an_existing_calibration_file(settings_path: Path, tmp_path: Path) -> None:
-    calib = tmp_path / "webcam.yaml"
-    fs = cv2.FileStorage(str(calib), cv2.FILE_STORAGE_WRITE)
-    fs.write("image_width", 1280)
-    fs.write("image_height", 720)
-    fs.write("camera_matrix", np.array([[900.0, 0, 640], [0, 900.0, 360], [0, 0, 1]]))
-    fs.write("distortion_coefficients", np.zeros(5))
-    fs.release()
+    calib = pinhole_calibration(tmp_path / "webcam.yaml", 1280, 720, focal_px=900.0)
 
     async def main() -> None:
         app, log = make_test_app(settings_path, real_camera_settings())

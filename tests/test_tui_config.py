@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from calibration_helpers import pinhole_calibration
 from posedetector.errors import InputError
 from posedetector.io.settings import CameraSettings, TagSettings
 from posedetector.io.settings_file import (
@@ -212,18 +213,10 @@ def test_the_menu_warns_exactly_where_its_hint_says_something_is_needed_first(tm
 
 
 def calibration_status_of_a_real_file(tmp_path: Path):  # noqa: ANN201
-    import cv2
-    import numpy as np
 
     from posedetector.app.status import calibration_status
 
-    calib = tmp_path / "cam.yaml"
-    fs = cv2.FileStorage(str(calib), cv2.FILE_STORAGE_WRITE)
-    fs.write("image_width", 640)
-    fs.write("image_height", 480)
-    fs.write("camera_matrix", np.array([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]]))
-    fs.write("distortion_coefficients", np.zeros(5))
-    fs.release()
+    calib = pinhole_calibration(tmp_path / "cam.yaml", 640, 480)
     settings = Settings(camera=CameraSettings("/dev/video0", 640, 480)).with_calibration("/dev/video0", calib)
     status = calibration_status(settings)
     assert status.ready
