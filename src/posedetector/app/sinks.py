@@ -33,27 +33,22 @@ def check_writable(path: str, flag: str) -> None:
     check_output_file(path, flag or None, stream=True)
 
 
-def _open_text(path: str, flag: str) -> tuple[TextIO, bool]:
-    """``path`` opened for writing (``-``: stdout, not owned); ``flag`` names it in the error."""
-    if path == "-":
-        return sys.stdout, False
-    check_writable(path, flag)
-    try:
-        return open(path, "w", newline="", encoding="utf-8"), True  # noqa: SIM115
-    except OSError as e:
-        where = f"{flag} {path}" if flag else path
-        raise InputError(f"cannot write {where}: {e.strerror}") from None
-
-
 class _TextOut:
     """A sink's text stream (``-``: stdout, not closed here): a write that fails (a full disk, a device
     that takes nothing) is one :class:`InputError` naming the flag and the path, said once; a reader
     that goes away (``BrokenPipeError``) is left to the command, for which it is no error."""
 
     def __init__(self, path: str, flag: str) -> None:
-        self.fh, self._own = _open_text(path, flag)
         self._where = f"{flag} {path}" if flag else path
         self._failed = False
+        self._own = path != "-"
+        self.fh: TextIO = sys.stdout
+        if self._own:
+            check_writable(path, flag)
+            try:
+                self.fh = open(path, "w", newline="", encoding="utf-8")  # noqa: SIM115
+            except OSError as e:
+                raise InputError(f"cannot write {self._where}: {e.strerror}") from None
 
     @contextlib.contextmanager
     def writing(self) -> Iterator[TextIO]:
